@@ -3,9 +3,10 @@
 ``voxel++100`` (voxel vision, R_VOX at 100 %) on ``island-small`` with a small scene bank, short
 episodes and a small network. Per seed two runs start from the same initial parameters and envs:
 the thesis rewards (``extrinsic_strength`` 1) and a negative control whose every reward is zeroed
-(``extrinsic_strength`` 0, ML-Agents' extrinsic signal strength). The final policies and the thesis' random agent (uniform actions in [-1, 1], ``eval.rollout``'s
-``random_policy``) then fly the same evaluation episodes (same keys, layouts and spawns) and are
-scored on voxels scanned per finished episode.
+(``extrinsic_strength`` 0, ML-Agents' extrinsic signal strength). The final policies and the
+thesis' random agent (uniform actions in [-1, 1], ``eval.rollout``'s ``random_policy``) then fly
+the same evaluation episodes (same keys, layouts and spawns) and are scored on voxels scanned per
+finished episode.
 
 Seeds 0, 1 and 2 train side by side (six members of one vmapped program: rewarded and zero-reward
 per seed) for 32 updates of 32 envs x 32 steps. Measured on the 2-core CPU (voxels per finished
