@@ -39,6 +39,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+import octovox_jax._mjx_import  # noqa: F401  (before Brax: drops MJX's notice that Warp is absent)
+
+# isort: split
 from brax.envs.base import Env
 
 _BENCH_DIR = str(Path(__file__).resolve().parents[1])

@@ -4,6 +4,7 @@
 ``drone.step`` are pure, jit-safe functions of one env (vmap them over envs).
 """
 
+import octovox_jax._mjx_import  # noqa: F401  (first: it drops MJX's notice that Warp is absent)
 from octovox_jax.physics.collision import PoseHits, capsule_hits, cells_per_axis
 from octovox_jax.physics.config import KINEMATIC, PHYSICS, DroneConfig, DroneParams, steady_speed
 from octovox_jax.physics.drone import (

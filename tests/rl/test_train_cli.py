@@ -266,6 +266,8 @@ def test_ctrl_c_writes_a_checkpoint_and_the_run_resumes(tmp_path):
     assert proc.returncode == cli.EXIT_INTERRUPTED, stderr[-2000:]
     assert "interrupted: writing a checkpoint" in stderr
     assert "continue with --resume" in stdout
+    # MJX's import-time notice about its absent optional Warp backend is kept off the console.
+    assert "Failed to import" not in stdout + stderr
     updates = [json.loads(x)["update"] for x in (out / "metrics.jsonl").read_text().splitlines()]
     ckpt = list_checkpoints(out)[-1]
     assert ckpt.name == f"ckpt-{updates[-1]:010d}" and updates == list(range(1, updates[-1] + 1))
