@@ -1,6 +1,9 @@
 """The hand-written Adam against the textbook update in NumPy; clipping; decay schedules."""
 
 import math
+import os
+import subprocess
+import sys
 
 import jax.numpy as jnp
 import numpy as np
@@ -76,3 +79,17 @@ def test_linear_decay_matches_mlagents_polynomial_decay():
         got = float(linear_decay(3e-4, 1e-10, step, 1000))
         assert math.isclose(got, want, rel_tol=1e-5), (step, got, want)
     assert math.isclose(float(linear_decay(0.2, 0.1, 500, 1000)), 0.15, rel_tol=1e-6)
+
+
+def test_training_and_evaluation_never_import_optax():
+    # The user asked for a hand-written optimizer: optax may be installed (flax and brax pull it
+    # in), but nothing the trainers, the env or the evaluation import may load it.
+    modules = "octovox_jax.rl.cli octovox_jax.rl.ppo octovox_jax.rl.sac octovox_jax.env.env"
+    code = (
+        "import importlib, sys\n"
+        f"for m in {modules.split()!r}: importlib.import_module(m)\n"
+        "import octovox_jax.eval.darpa\n"
+        "sys.exit('optax' in sys.modules)"
+    )
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    assert subprocess.run([sys.executable, "-c", code], env=env).returncode == 0
