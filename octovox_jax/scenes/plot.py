@@ -75,6 +75,8 @@ def plot_layout(bank: SceneBank, layout: int = 0, out: str | Path | None = None)
     vox = np.asarray(bank.vox_pos[layout])
     valid = np.asarray(bank.vox_valid[layout])
     pos = np.asarray(bank.obj_pos[layout])
+    near = 0.06 * max(nx, ny) * p  # labels of objects closer than this stack in rows
+    placed: list[tuple[np.ndarray, int]] = []
     for k in np.flatnonzero(cls >= 0):
         c = colors(k % 10)
         # The object's world cells (any height), faint, under its shell voxels.
@@ -84,10 +86,13 @@ def plot_layout(bank: SceneBank, layout: int = 0, out: str | Path | None = None)
         ax.imshow(rgba.transpose(1, 0, 2), origin="lower", extent=extent, interpolation="nearest")
         v = vox[k][valid[k]]
         ax.scatter(v[:, 0], v[:, 1], s=1, color=c, marker="s", linewidths=0)
+        taken = {r for q, r in placed if np.linalg.norm(q - pos[k, :2]) < near}
+        row = min(set(range(len(placed) + 1)) - taken)
+        placed.append((pos[k, :2], row))
         ax.annotate(
             f"{k}: {VOC_CLASSES[cls[k]]}",
             pos[k, :2],
-            xytext=(6, 6),
+            xytext=(6, 6 - 13 * row),
             textcoords="offset points",
             color=c,
             fontsize=9,
