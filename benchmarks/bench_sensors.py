@@ -6,6 +6,7 @@ Usage::
     python benchmarks/bench_sensors.py --num-envs 8192 32768 # on a GPU
     python benchmarks/bench_sensors.py --naive --sweep       # also the fixed-step baseline and
                                                              # the ray-caster design variants
+    python benchmarks/bench_sensors.py --sampling centre projected  # both grid samplings
 
 Poses: the fan runs from random free poses (1-8 m up), the scanner from poses 1-3 m beside an
 object, facing it. Compile time is reported apart from run time; the run time is the median of
@@ -112,6 +113,10 @@ def main() -> None:
     parser.add_argument("--naive-step", type=float, default=0.5, help="baseline step in metres")
     parser.add_argument("--sweep", action="store_true", help="also time ray-caster variants")
     parser.add_argument("--no-scanner", action="store_true")
+    parser.add_argument(
+        "--sampling", nargs="+", default=["projected"], choices=["centre", "projected"],
+        help="grid-sensor sampling modes to time (GridSensorConfig.sampling; default: projected)",
+    )  # fmt: skip
     parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/...)")
     args = parser.parse_args()
 
@@ -147,8 +152,9 @@ def main() -> None:
         scanned = jnp.zeros((n_envs, k, v), bool)
         active = jnp.ones((n_envs, k), bool)
         variants = {"default": gcfg.ray} | (SWEEP if args.sweep else {})
-        for name, ray in variants.items():
-            cfg = dataclasses.replace(gcfg, ray=ray)
+        runs = [(n, r, m) for m in args.sampling for n, r in variants.items()]
+        for name, ray, sampling in runs:
+            cfg = dataclasses.replace(gcfg, ray=ray, sampling=sampling)
 
             def fan(lay, pos, yaw, scanned, active, cfg=cfg):
                 fn = jax.vmap(lambda *a: grid_sensor(bank, accel, *a, cfg).grid)
@@ -163,7 +169,7 @@ def main() -> None:
 
                 return jax.vmap(one)(lay, pos, yaw, active)
 
-            rec = {"what": "fan", "variant": name, "num_envs": n_envs}
+            rec = {"what": "fan", "variant": name, "sampling": sampling, "num_envs": n_envs}
             rec |= timed(fan, (lay, pos, yaw, scanned, active), args.repeats)
             rec["env_fans_per_s"] = n_envs / rec["run_s"]
             ok = np.asarray(jax.jit(resolved)(lay, pos, yaw, active))

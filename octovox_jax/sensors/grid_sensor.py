@@ -10,6 +10,16 @@ left-handed ``AngleAxis(lon, up)``), so the forward direction is the centre colu
 Channels (last axis): 0 boundary, 1 obstacle (distance coded: near 1, far 0, mbaske's weighted
 curve), 2 voxel (1 where the ray hits an unscanned object voxel; all zero without voxel vision),
 3 object (1 where the ray hits any part of an object of interest).
+
+Sampling (``GridSensorConfig.sampling``). "centre" is the bare fan: a cell sees what its centre
+ray hits, so an object narrower than a cell (6 degrees: 0.84 m at 8 m) that falls between ray
+centres is invisible. "projected" (the default) adds mbaske's approach of projecting points of
+every detected object into the cells (his sensor samples points on each collider): every voxel
+centre of every active object is projected into its cell and registers there when it is within
+range and not behind the cell ray's first hit by more than ``depth_tolerance`` voxel edges. A cell
+that the ray saw as no object but where a voxel registers reads as that object (code, obj, vox,
+and the voxel's distance), and the voxel channel lights where an unscanned voxel registers.
+docs/grid-sensor.md gives the design, its error modes and the measurements.
 """
 
 from __future__ import annotations
@@ -23,9 +33,10 @@ import numpy as np
 from flax import struct
 
 from octovox_jax.scenes.bank import BOUNDARY, OBJECT0, OBSTACLE, SceneBank
-from octovox_jax.sensors.raycast import RayAccel, RayConfig, cast_rays
+from octovox_jax.sensors.raycast import RayAccel, RayConfig, cast_rays, materialize
 
 CHANNELS = ("boundary", "obstacle", "voxel", "object")
+SAMPLING = ("centre", "projected")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,6 +54,18 @@ class GridSensorConfig:
         max_range: metres; None means the scene's ``sensor_radius``.
         distance_weight: mbaske's normalization curvature (< 1 weighted, 1 linear).
         voxel_channel: whether the agent sees unscanned voxels (voxel channel all zero otherwise).
+        sampling: "projected" (centre rays plus every object voxel projected into its cell, so
+            objects and voxels smaller than a cell register; module docstring) or "centre" (one
+            ray per cell only: the earlier behaviour, kept for ablations).
+        depth_tolerance: projected sampling only: how far (in the object's voxel edges) a voxel
+            centre may lie behind its cell ray's first hit and still register. A voxel centre
+            lies 0.5 to 0.87 edges behind the face a ray enters, and neighbours on a surface
+            seen obliquely lie further; 2.0 (with ``backface_cos`` 0) was the best trade in the
+            trimesh-oracle sweep of docs/grid-sensor.md.
+        backface_cos: projected sampling only: a voxel does not register when the cosine between
+            its outward normal (``RayAccel.asset_normal``, the mean direction to its empty
+            neighbours) and the view ray exceeds this: its own object hides it. None turns the test
+            off; 0 (normal facing away at all) from the oracle sweep in docs/grid-sensor.md.
         ray: ray-caster settings for the fan.
     """
 
@@ -55,11 +78,18 @@ class GridSensorConfig:
     max_range: float | None = None
     distance_weight: float = 0.75
     voxel_channel: bool = True
+    sampling: str = "projected"
+    depth_tolerance: float = 2.0
+    backface_cos: float | None = 0.0
     ray: RayConfig = RayConfig()
 
     def __post_init__(self):
         if self.variant not in ("panoramic", "smallcam"):
             raise ValueError(f"unknown grid-sensor variant {self.variant!r}: panoramic, smallcam")
+        if self.sampling not in SAMPLING:
+            raise ValueError(f"unknown grid-sensor sampling {self.sampling!r}: centre, projected")
+        if not self.depth_tolerance >= 0:
+            raise ValueError(f"depth_tolerance must be >= 0 voxel edges: {self.depth_tolerance}")
 
     @property
     def lon_angle(self) -> float:
@@ -152,6 +182,158 @@ def fan_dirs(yaw: jax.Array, cfg: GridSensorConfig) -> jax.Array:
     return jnp.stack([c * x - s * y, s * x + c * y, body[:, 2]], -1)
 
 
+# Largest int32: the key of a voxel that does not register (projected sampling).
+_NO_KEY = 2**31 - 1
+# Bit of a projected key that marks a voxel outside the voxel channel (scanned, or no vision), so
+# that a cell's minimum key is an unscanned voxel whenever one registers there.
+_SEEN_BIT = 30
+
+
+# Abramowitz & Stegun 4.4.49: atan(a) = a * P(a^2) on [0, 1], |error| <= 2e-8 rad.
+_ATAN_COEF = (
+    0.9999993329, -0.3332985605, 0.1994653599, -0.1390853351, 0.0964200441, -0.0559098861,
+    0.0218612288, -0.0040540580,
+)  # fmt: skip
+
+
+def _atan2(y: jax.Array, x: jax.Array) -> jax.Array:
+    """arctan2 from a polynomial: XLA CPU calls libm per element for jnp.arctan2 (several times
+    slower than these vectorized multiply-adds); 1e-7 rad is far below a 6-degree cell."""
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    a = jnp.minimum(ax, ay) / jnp.maximum(jnp.maximum(ax, ay), 1e-30)
+    s = a * a
+    p = _ATAN_COEF[-1]
+    for c in _ATAN_COEF[-2::-1]:
+        p = p * s + c
+    r = a * p
+    r = jnp.where(ay > ax, math.pi / 2 - r, r)
+    r = jnp.where(x < 0, math.pi - r, r)
+    return jnp.where(y < 0, -r, r)
+
+
+def _cell_of(rel_x, rel_y, rel_z, dist, cos, sin, cfg: GridSensorConfig):
+    """Grid cell (row-major over (lat, lon)) of world offsets from the sensor; -1 off the grid.
+
+    Args:
+        rel_x, rel_y, rel_z: float32[...] world offsets of points from the sensor.
+        dist: float32[...] their lengths.
+        cos, sin: cosine and sine of the drone yaw.
+        cfg: static sensor settings.
+
+    Returns:
+        int32[...] cell index in [0, n_lat * n_lon), or -1 outside the covered angles.
+    """
+    # Into the yaw frame (x forward, y left), the inverse of fan_dirs' rotation.
+    x = cos * rel_x + sin * rel_y
+    y = cos * rel_y - sin * rel_x
+    lon = jnp.degrees(_atan2(-y, x))  # grows to the right, as the fan's longitudes
+    lat_c, lon_c = cfg.cell_angles()
+    lon0 = float(lon_c[0]) - cfg.cell_arc / 2  # left edge of column 0
+    col = jnp.floor((lon - lon0) / cfg.cell_arc).astype(jnp.int32)
+    if cfg.n_lon * cfg.cell_arc >= 360.0:  # a full circle: lon = +180 is column 0's left edge
+        col = jnp.clip(col, 0, cfg.n_lon - 1)
+    # The row counts the row bottoms above the point, compared as sines of latitude: a few
+    # vectorized compares, where an arctangent of (z, horizontal distance) measured 5x slower.
+    sin_lat = rel_z / jnp.maximum(dist, 1e-9)
+    bottoms = np.sin(np.deg2rad(lat_c - cfg.cell_arc / 2))
+    top = float(np.sin(np.deg2rad(min(lat_c[0] + cfg.cell_arc / 2, 90.0))))
+    row = jnp.zeros(sin_lat.shape, jnp.int32)
+    for edge in bottoms[:-1]:
+        row = row + (sin_lat < float(edge)).astype(jnp.int32)
+    inside = (col >= 0) & (col < cfg.n_lon) & (sin_lat <= top) & (sin_lat >= float(bottoms[-1]))
+    return jnp.where(inside, row * cfg.n_lon + col, -1)
+
+
+def project_voxels(
+    bank: SceneBank,
+    accel: RayAccel,
+    layout: jax.Array,
+    pos: jax.Array,
+    yaw: jax.Array,
+    scanned: jax.Array,
+    active: jax.Array,
+    ray_dist: jax.Array,
+    max_range,
+    cfg: GridSensorConfig,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The nearest registering object voxel of every cell (projected sampling).
+
+    A voxel registers in the cell its centre projects into when its object slot is active, it is
+    a real voxel, it lies within ``max_range`` and at most ``cfg.depth_tolerance`` voxel edges
+    behind the cell ray's first hit. Each voxel gets one int32 key (seen flag, quantized distance,
+    slot-voxel index) and one scatter-min per env picks, per cell, the nearest unscanned voxel if
+    any registers, else the nearest voxel: one scatter over K * V updates, the cheapest reduction
+    over cells on XLA CPU (docs/grid-sensor.md).
+
+    Args:
+        bank: shared scene bank.
+        accel: ``raycast.build_ray_accel(bank)`` (voxel normals for the back-face test).
+        layout: int32[] layout index.
+        pos: float32[3] sensor position.
+        yaw: float32[] drone yaw.
+        scanned: bool[K, V] voxels already scanned.
+        active: bool[K] visible object slots.
+        ray_dist: float32[R] first-hit distance of each cell's centre ray (R = n_lat * n_lon).
+        max_range: metres.
+        cfg: static sensor settings.
+
+    Returns:
+        (registered bool[R], unscanned bool[R] an unscanned voxel registered (and voxel vision is
+        on), obj int32[R] slot, vox int32[R] voxel, dist float32[R] metres to that voxel's centre);
+        obj, vox and dist are meaningful where registered.
+    """
+    n_obj, n_vox = scanned.shape
+    n_key = n_obj * n_vox
+    levels = (1 << _SEEN_BIT) // n_key
+    if levels < 1024:
+        limit = (1 << _SEEN_BIT) // 1024
+        raise ValueError(f"projected sampling needs K * V <= {limit}, got {n_key}")
+    vox = bank.vox_pos[layout]  # [K, V, 3]
+    live = active & (bank.obj_class[layout] >= 0)  # [K]
+    tol = cfg.depth_tolerance * bank.asset_pitch[bank.obj_asset[layout]]  # [K] metres
+    rx, ry, rz = vox[..., 0] - pos[0], vox[..., 1] - pos[1], vox[..., 2] - pos[2]
+    d = jnp.sqrt(rx * rx + ry * ry + rz * rz)  # [K, V]
+    # Written out once: XLA CPU would otherwise redo the angle polynomials in each consumer.
+    cell, d = materialize((_cell_of(rx, ry, rz, d, jnp.cos(yaw), jnp.sin(yaw), cfg), d))
+    if cfg.backface_cos is not None:
+        # A voxel whose outward normal faces away is behind its own object's surface; the centre
+        # ray cannot tell when it misses a sub-cell object (docs/grid-sensor.md).
+        asset = bank.obj_asset[layout]
+        nrm = accel.asset_normal[asset]  # [K, V, 3] local frame
+        yaw_k = bank.obj_yaw[layout][:, None]
+        c_k, s_k = jnp.cos(yaw_k), jnp.sin(yaw_k)
+        facing = (
+            (c_k * nrm[..., 0] - s_k * nrm[..., 1]) * rx
+            + (s_k * nrm[..., 0] + c_k * nrm[..., 1]) * ry
+            + nrm[..., 2] * rz
+        )
+        # rel points from the sensor to the voxel: a voxel facing the sensor has facing < 0.
+        front = facing <= cfg.backface_cos * d
+    else:
+        front = True
+    ok = (
+        front
+        & (cell >= 0)
+        & bank.vox_valid[layout]
+        & live[:, None]
+        & (d <= max_range)
+        & (d <= ray_dist[jnp.maximum(cell, 0)] + tol[:, None])
+    )
+    seen = scanned | (not cfg.voxel_channel)
+    dq = jnp.minimum(jnp.floor(d * (levels / max_range)).astype(jnp.int32), levels - 1)
+    index = jnp.arange(n_key, dtype=jnp.int32).reshape(n_obj, n_vox)
+    key = (seen.astype(jnp.int32) << _SEEN_BIT) | (dq * n_key + index)
+    key = jnp.where(ok, key, _NO_KEY).reshape(-1)
+    n_cells = ray_dist.shape[0]
+    dst = jnp.where(ok, cell, n_cells).reshape(-1)
+    best = jnp.full(n_cells, _NO_KEY, jnp.int32).at[dst].min(key, mode="drop")
+    registered = best < _NO_KEY
+    unscanned = best < (1 << _SEEN_BIT)
+    idx = jnp.where(registered, (best & ((1 << _SEEN_BIT) - 1)) % n_key, 0)
+    dist = d.reshape(-1)[idx]
+    return registered, unscanned, idx // n_vox, idx % n_vox, dist
+
+
 def grid_sensor(
     bank: SceneBank,
     accel: RayAccel,
@@ -182,13 +364,27 @@ def grid_sensor(
     hit = cast_rays(bank, accel, layout, pos, body, max_range, active, cfg.ray, yaw=yaw)
     shape = (cfg.n_lat, cfg.n_lon)
     prox = proximity(hit.dist, cfg.min_range, max_range, cfg.distance_weight)
-    is_obj = hit.code >= OBJECT0
+    ray_obj = hit.code >= OBJECT0
     if cfg.voxel_channel:
         n_vox = scanned.shape[1]
         seen = scanned.reshape(-1)[jnp.maximum(hit.obj, 0) * n_vox + jnp.maximum(hit.vox, 0)]
-        voxel = is_obj & ~seen
+        voxel = ray_obj & ~seen
     else:
-        voxel = jnp.zeros_like(is_obj)
+        voxel = jnp.zeros_like(ray_obj)
+    dist, code, obj, vox = hit.dist, hit.code, hit.obj, hit.vox
+    if cfg.sampling == "projected" and scanned.shape[0] > 0:
+        reg, unscanned, p_obj, p_vox, p_dist = project_voxels(
+            bank, accel, layout, pos, yaw, scanned, active, hit.dist, max_range, cfg
+        )
+        # The ray's own object hit is exact and wins; elsewhere a registered voxel makes the cell
+        # that object at the voxel's distance. Boundary/obstacle channels stay the ray's.
+        take = reg & ~ray_obj
+        dist = jnp.where(take, p_dist, dist)
+        code = jnp.where(take, OBJECT0 + p_obj, code)
+        obj = jnp.where(take, p_obj, obj)
+        vox = jnp.where(take, p_vox, vox)
+        voxel = voxel | unscanned
+    is_obj = code >= OBJECT0
     # Channel-major stack then one transpose: cheaper on XLA CPU than interleaving 4 channels.
     grid = jnp.stack(
         [
@@ -200,8 +396,8 @@ def grid_sensor(
     ).T
     return GridReading(
         grid=grid.reshape(*shape, len(CHANNELS)),
-        dist=hit.dist.reshape(shape),
-        code=hit.code.reshape(shape),
-        obj=hit.obj.reshape(shape),
-        vox=hit.vox.reshape(shape),
+        dist=dist.reshape(shape),
+        code=code.reshape(shape),
+        obj=obj.reshape(shape),
+        vox=vox.reshape(shape),
     )

@@ -14,7 +14,10 @@ from octovox_jax.sensors.raycast import RayConfig
 from octovox_jax.sensors.testing import object_view_poses
 
 RAY = RayConfig(tail_budget=256, pair_budget=1024, fine_iters=32, tail_iters=40)
-PANO = GridSensorConfig(ray=RAY)
+# The bare ray fan: these tests check how rays become channels (projected sampling, which adds
+# object voxels between the rays, is checked against an oracle in test_grid_visibility.py).
+PANO = GridSensorConfig(ray=RAY, sampling="centre")
+PROJ = dataclasses.replace(PANO, sampling="projected")
 _COMPILED = {}
 
 
@@ -125,10 +128,11 @@ def test_smallcam_sees_only_forward(synth):
         assert not (np.asarray(cam_b.obj)[e] == k[e]).any()
 
 
-def test_inactive_objects_are_invisible_in_the_grid(synth):
+@pytest.mark.parametrize("cfg", [PANO, PROJ], ids=["centre", "projected"])
+def test_inactive_objects_are_invisible_in_the_grid(synth, cfg):
     bank_np, bank, accel = synth
     lay, pos, yaw, none, act = _poses(bank_np, seed=4)
-    read = _read(bank, accel, PANO)
+    read = _read(bank, accel, cfg)
     full = read(lay, pos, yaw, none, act)
     hide = act.copy()
     hide[:, :] = False
@@ -136,3 +140,33 @@ def test_inactive_objects_are_invisible_in_the_grid(synth):
     assert np.asarray(full.grid)[..., 3].sum() > 10
     assert not np.asarray(off.grid)[..., 2:].any()
     assert (np.asarray(off.obj) == -1).all()
+
+
+def test_projected_sampling_adds_objects_without_changing_ray_hits(synth):
+    bank_np, bank, accel = synth
+    lay, pos, yaw, none, act = _poses(bank_np, seed=5)
+    centre = _read(bank, accel, PANO)(lay, pos, yaw, none, act)
+    proj = _read(bank, accel, PROJ)(lay, pos, yaw, none, act)
+    c_obj, p_obj = np.asarray(centre.obj), np.asarray(proj.obj)
+    hit = c_obj >= 0
+    # Cells whose ray hit an object keep that hit exactly; the others may gain an object slot
+    # at the distance of its registered voxel, never nearer than the ray's own hit allows.
+    np.testing.assert_array_equal(p_obj[hit], c_obj[hit])
+    np.testing.assert_array_equal(np.asarray(proj.vox)[hit], np.asarray(centre.vox)[hit])
+    np.testing.assert_allclose(np.asarray(proj.dist)[hit], np.asarray(centre.dist)[hit])
+    gained = (p_obj >= 0) & ~hit
+    assert gained.any()
+    np.testing.assert_array_equal(np.asarray(proj.code)[gained], OBJECT0 + p_obj[gained])
+    np.testing.assert_array_equal(np.asarray(proj.grid)[..., 3], p_obj >= 0)
+    # Boundary and obstacle channels stay the rays'.
+    np.testing.assert_allclose(np.asarray(proj.grid)[..., :2], np.asarray(centre.grid)[..., :2])
+    # The voxel distance: that voxel's centre, within range.
+    e, i, j = np.nonzero(gained)
+    vp = bank_np.vox_pos[lay[e], p_obj[e, i, j], np.asarray(proj.vox)[e, i, j]]
+    np.testing.assert_allclose(np.linalg.norm(vp - pos[e], axis=1),
+                               np.asarray(proj.dist)[e, i, j], rtol=1e-5)  # fmt: skip
+
+
+def test_bad_sampling_is_a_clear_error():
+    with pytest.raises(ValueError, match="centre, projected"):
+        GridSensorConfig(sampling="subrays")
