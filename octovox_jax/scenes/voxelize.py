@@ -14,6 +14,12 @@ The pitch is enlarged by ``pad`` (0.1%) and the grid shifted by ``shift`` pitche
 axis-aligned face lies exactly on a cell boundary (a face on a boundary touches two cells and would
 give a double layer).
 
+Voxel sets (``voxel_set``): ``"shell"`` keeps every shell voxel (above). ``"unity"`` keeps the
+thesis' Unity selection (``unity_selection``, docs/completion.md): the solid cells at the two ends
+of each run of the solid along the model's forward axis, which is Unity's z (Unity is y up, z
+forward) and the asset frame's +x here. It is a subset of the shell, so the bank's voxel lists
+stay the shell's and the env leaves the other voxels out (``asset_voxel_set``).
+
 Results are cached on disk (``$OCTOVOX_CACHE`` or ``~/.cache/octovox_jax``) under a key that hashes
 the mesh bytes and the settings; an unreadable cache file is rebuilt.
 """
@@ -210,6 +216,84 @@ def voxelize_triangles(
     return AssetVoxels(
         pitch=pitch, origin=origin, surface=surface, solid=solid, shell=outer_shell(solid)
     )
+
+
+# --------------------------------------------------------------------------------------------------
+# Voxel sets: which shell voxels count
+# --------------------------------------------------------------------------------------------------
+
+VOXEL_SETS = ("shell", "unity")
+# The Unity model's forward axis (z in Unity) in the asset frame: +x is every asset's forward
+# (assets.py), Unity's y (up) is our z.
+UNITY_FORWARD_AXIS = 0
+
+
+def check_voxel_set(voxel_set: str) -> str:
+    """``voxel_set`` if valid, else a ValueError naming the valid values."""
+    if voxel_set not in VOXEL_SETS:
+        raise ValueError(f"unknown voxel_set {voxel_set!r}; valid: {', '.join(VOXEL_SETS)}")
+    return voxel_set
+
+
+def unity_selection(solid: np.ndarray, axis: int = UNITY_FORWARD_AXIS) -> np.ndarray:
+    """The thesis' Unity voxel set: solid cells at either end of a run of the solid along ``axis``.
+
+    The thesis' voxelizer (Appendix A.5; Unity code ``UnityProject/Scripts/Voxelizer/
+    VoxelizerDemo.cs`` of its repository): ``CreateMesh`` puts a voxel on a filled cell where
+    ``z == size - 1 || vox[x, y, z + 1] == 0`` (front) and another where
+    ``z == 0 || vox[x, y, z - 1] == 0`` (back), z being the model's forward axis; a cell that is
+    both gets two coincident voxels there, one here (one voxel per cell, as the bank's lists).
+
+    Args:
+        solid: bool[NX, NY, NZ] filled solid.
+        axis: the column axis (the model's forward axis).
+
+    Returns:
+        bool[NX, NY, NZ] selected cells (a subset of the outer shell: an end cell has an empty
+        face neighbour, and the filled solid has no enclosed empty cells).
+    """
+    s = np.moveaxis(np.asarray(solid, bool), axis, -1)
+    pad = np.pad(s, [(0, 0), (0, 0), (1, 1)])
+    ends = s & (~pad[..., 2:] | ~pad[..., :-2])  # empty (or the grid's end) after or before
+    return np.moveaxis(ends, -1, axis)
+
+
+def asset_voxel_set(asset_grid: np.ndarray, voxel_set: str) -> list[np.ndarray]:
+    """Per asset, bool[N_a]: which of its voxels (the shell, in index order) are in the set.
+
+    Args:
+        asset_grid: int32[A, G, G, G] index grids (``SceneBank.asset_grid``: voxel index of each
+            shell cell, -1 elsewhere).
+        voxel_set: one of ``VOXEL_SETS``.
+    """
+    check_voxel_set(voxel_set)
+    out = []
+    for grid in np.asarray(asset_grid):
+        n = int(grid.max()) + 1
+        keep = np.ones(max(n, 0), bool)
+        if voxel_set == "unity" and n > 0:
+            # The shell with its enclosed cells filled is the voxelizer's solid.
+            sel = unity_selection(ndimage.binary_fill_holes(grid >= 0))
+            keep = np.zeros(n, bool)
+            keep[grid[sel & (grid >= 0)]] = True
+        out.append(keep)
+    return out
+
+
+def bank_voxel_set(asset_grid: np.ndarray, obj_asset: np.ndarray, vox_valid: np.ndarray,
+                   voxel_set: str) -> np.ndarray:  # fmt: skip
+    """bool[L, K, V]: valid voxels of each layout's objects that belong to ``voxel_set``.
+
+    Args:
+        asset_grid: int32[A, G, G, G]; obj_asset: int32[L, K]; vox_valid: bool[L, K, V]
+            (from a ``SceneBank``).
+        voxel_set: one of ``VOXEL_SETS``.
+    """
+    per = asset_voxel_set(asset_grid, voxel_set)
+    table = np.zeros((len(per), vox_valid.shape[-1]), bool)
+    for a, keep in enumerate(per):
+        table[a, : keep.size] = keep
+    return table[np.asarray(obj_asset)] & np.asarray(vox_valid)
 
 
 # --------------------------------------------------------------------------------------------------
