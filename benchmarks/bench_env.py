@@ -63,8 +63,10 @@ def _sensed(env, core):
     return env.bank, env.accel, core.layout, core.drone.pos, core.drone.yaw
 
 
-def bench(agent: str, scene: str, num_envs: int, steps: int, repeats: int, layouts: int) -> dict:
-    env = ov.make(agent, scene=scene, num_layouts=layouts)
+def bench(
+    agent: str, scene: str, num_envs: int, steps: int, repeats: int, layouts: int, respawn=None
+) -> dict:
+    env = ov.make(agent, scene=scene, num_layouts=layouts, respawn=respawn)
     benv = wrap_for_training(env)
     b = num_envs
 
@@ -82,6 +84,7 @@ def bench(agent: str, scene: str, num_envs: int, steps: int, repeats: int, layou
     cpu_s = time.process_time() - cpu0
     row = {
         "agent": agent, "scene": scene, "num_envs": b, "steps_per_call": steps,
+        "respawn": respawn, "object_slots": env.info.max_objects,
         "compile_s": round(c, 2), "env_steps_per_s": b * steps / med,
         "spread": [b * steps / r for r in runs],
         # Process CPU seconds of the compile call and the timed calls, all threads: the timed calls
@@ -150,7 +153,11 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--num-layouts", type=int, default=256)
     p.add_argument("--out", default=None, help="result file name under benchmarks/results/")
+    p.add_argument("--respawn", nargs="+", default=["scene"],
+                   help="respawn settings to compare in one run: scene (the descriptor's), off, "
+                        "or N reserve slots (docs/respawn.md)")  # fmt: skip
     args = p.parse_args()
+    respawns = [None if r == "scene" else False if r == "off" else int(r) for r in args.respawn]
     dev = jax.devices()[0]
     out = {
         "machine": {
@@ -164,11 +171,12 @@ def main() -> None:
         },  # fmt: skip
         "rows": [],
     }
-    for n in args.num_envs:
-        row = bench(args.agent, args.scene, n, args.steps, args.repeats, args.num_layouts)
+    for n, respawn in [(n, r) for n in args.num_envs for r in respawns]:
+        row = bench(args.agent, args.scene, n, args.steps, args.repeats, args.num_layouts, respawn)
         out["rows"].append(row)
         subs = ", ".join(f"{k} {v:,.0f}/s" for k, v in row["subsystems_calls_per_s"].items())
-        print(f"{args.agent} {args.scene} envs={n}: compile {row['compile_s']} s, "
+        print(f"{args.agent} {args.scene} respawn={respawn} K={row['object_slots']} envs={n}: "
+              f"compile {row['compile_s']} s, "
               f"{row['env_steps_per_s']:,.0f} env steps/s, env peak {row['env_peak_memory_mb']} MB "
               f"(all parts {row['peak_memory_mb']} MB) | "
               f"{subs}", flush=True)  # fmt: skip

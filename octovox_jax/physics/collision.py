@@ -75,6 +75,7 @@ def capsule_hits(
     radius: float,
     half_segment: float,
     span: float,
+    active: jax.Array | None = None,
 ) -> PoseHits:
     """Occupancy materials touched by upright capsules at S poses.
 
@@ -87,6 +88,8 @@ def capsule_hits(
         radius: capsule radius in metres (static).
         half_segment: half-length of the capsule's inner segment in metres (static).
         span: the largest per-axis spread of ``centers`` (static; sets the gather size).
+        active: bool[K] object slots that exist (cells of inactive slots count as empty: a
+            not-yet-shown or removed object is not there); None: every slot.
 
     Returns:
         PoseHits with per-pose flags.
@@ -105,6 +108,9 @@ def capsule_hits(
     ].astype(jnp.int32)  # i32[nx, ny, nz]
     inside = valid[0][:, None, None] & valid[1][None, :, None] & valid[2][None, None, :]
     codes = jnp.where(inside, codes, 0)
+    if active is not None:
+        slot_of = jnp.clip(codes - OBJECT0, 0, active.shape[0] - 1)
+        codes = jnp.where((codes >= OBJECT0) & ~active[slot_of], 0, codes)
 
     lows = [i.astype(jnp.float32) * pitch for i in idx]  # f32[n_a] cell lower faces
     highs = [lo + pitch for lo in lows]

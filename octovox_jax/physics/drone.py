@@ -237,6 +237,7 @@ class Drone:
         layout: jax.Array | None = None,
         key: jax.Array | None = None,
         params: DroneParams | None = None,
+        active: jax.Array | None = None,
     ) -> tuple[DroneState, Contact]:
         """One decision: ``config.substeps`` physics steps with the same action.
 
@@ -248,6 +249,8 @@ class Drone:
             layout: i32[] this env's layout in ``bank`` (required with a bank).
             key: PRNG key, required when motor noise is compiled in (config.motor_noise > 0).
             params: traced dynamics constants (default: the config's).
+            active: bool[K] object slots that exist now (inactive objects' cells are empty for
+                the collision test); None: every slot.
 
         Returns:
             (new state, Contact of this decision).
@@ -297,6 +300,7 @@ class Drone:
                     radius=cfg.radius,
                     half_segment=cfg.half_segment,
                     span=max_motion * (samples - 1) / samples,
+                    active=active,
                 )
                 stop = hits.solid | (hits.boundary if cfg.stop_on_boundary else False)
                 first = jnp.argmax(stop)  # first pose that touches; 0 when none

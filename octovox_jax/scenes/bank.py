@@ -17,6 +17,10 @@ Material codes in ``occ`` (uint8):
     3 + k        object of interest in slot k (0 <= k < max_objects): a cell that holds any part
                  of the object's solid (so collisions and occlusion see the object's whole body)
 
+With respawn (``SceneInfo.reserve_objects`` = R > 0) the last R slots are reserves, placed with the
+same rules as the others and painted with their own codes; an env shows them one at a time as
+objects are completed (docs/respawn.md). Collisions, rays and the scanner ignore inactive slots.
+
 Objects of interest are voxelized at their own pitch (``asset_pitch``: longest axis / 16 by
 default), which is usually finer than the world pitch. An asset's voxel list is its outer shell (the
 voxels a scanner can see), in C order of its local grid; ``vox_pos[l, k]`` holds those voxels'
@@ -68,6 +72,13 @@ class SceneInfo:
             appears when the current is scanned) or "coverage" (darpa-env: no objects, coverage
             scored on the lower half of the volume).
         seed: the seed the bank was sampled with.
+        reserve_objects: R, the last R of the K slots are respawn reserves: inactive at the start,
+            one becomes active each time an object is fully scanned (0: no respawn;
+            docs/respawn.md).
+        respawn_min_distance: xy metres a respawned object keeps from the completed one when a
+            reserve that far is left.
+        respawn_destroy_s: a completed object is removed this many seconds after its completion
+            (only with reserves).
     """
 
     name: str
@@ -81,6 +92,9 @@ class SceneInfo:
     sensor_radius: float
     mode: str = "objects"
     seed: int = 0
+    reserve_objects: int = 0
+    respawn_min_distance: float = 5.0
+    respawn_destroy_s: float = 5.0
 
 
 @struct.dataclass
@@ -118,6 +132,7 @@ def build_bank(
     voxel_resolution: int = 16,
     use_cache: bool = True,
     mesh_dir=None,
+    respawn: bool | int | None = None,
 ) -> SceneBank:
     """Build (or load from the on-disk cache) the bank of L randomized layouts of a scene.
 
@@ -133,10 +148,14 @@ def build_bank(
         use_cache: read / write the bank ``.npz`` cache (``$OCTOVOX_CACHE`` or
             ``~/.cache/octovox_jax``).
         mesh_dir: mesh folder, ``scenes/meshes`` by default.
+        respawn: override of the scene's respawn setting (``descriptor.with_respawn``): None
+            keeps it, False builds no reserve slots, N builds N.
 
     Returns:
         The bank, arrays on the default JAX device.
     """
     from octovox_jax.scenes import builder
 
-    return builder.build_bank(scene, num_layouts, seed, voxel_resolution, use_cache, mesh_dir)
+    return builder.build_bank(
+        scene, num_layouts, seed, voxel_resolution, use_cache, mesh_dir, respawn=respawn
+    )

@@ -12,7 +12,10 @@ drone are re-randomized):
 4. objects of interest, slot by slot: xy distance from the spawn uniform in ``objects.distance``,
    direction and yaw uniform; a candidate is accepted when its footprint cells are at least
    ``objects.gap`` (rounded up to cells) from every occupied column, including earlier objects, and
-   ``spawn.clearance`` from the spawn; it is rasterized with code 3 + k.
+   ``spawn.clearance`` from the spawn; it is rasterized with code 3 + k. With respawn on, the
+   ``respawn.reserve`` reserve slots follow the ``objects.count`` slots under the same rules (so
+   they overlap nothing either, each with its own code), and are shown by the env one at a time
+   (docs/respawn.md).
 
 Rasterization is exact and vectorized: each asset is voxelized once in its own frame; a world cell
 is occupied when it overlaps (with positive volume) one of the asset's solid voxels after the
@@ -35,10 +38,10 @@ import numpy as np
 
 from octovox_jax.scenes import assets, voxelize
 from octovox_jax.scenes.bank import BOUNDARY, OBJECT0, OBSTACLE, SceneBank, SceneInfo
-from octovox_jax.scenes.descriptor import SceneDescriptor, load_scene
+from octovox_jax.scenes.descriptor import SceneDescriptor, load_scene, with_respawn
 
 # Bump when the bank's content for the same inputs changes, so old cache files are not reused.
-BANK_FORMAT_VERSION = 3
+BANK_FORMAT_VERSION = 5
 # Rejection-sampling rounds per instance before giving up on a crowded scene.
 MAX_TRIES = 400
 # Shell voxel counts are padded up to a multiple of this (SceneInfo.max_voxels).
@@ -354,7 +357,8 @@ def sample_layouts(
 
     # 4. Objects of interest.
     ob = desc.objects
-    k_slots = max(ob.count, 1)
+    n_slots = ob.count + (desc.respawn.reserve if desc.respawn.on else 0)
+    k_slots = max(n_slots, 1)
     obj_vox = [
         voxelize.voxelize_asset(a, voxelize.VoxelSettings(resolution=voxel_resolution), mesh_dir)
         for a in ob.assets
@@ -364,12 +368,20 @@ def sample_layouts(
     if any(n == 0 for n in n_vox):
         raise ValueError(f"scene {desc.name}: an object asset has no voxels: {n_vox}")
     v_max = VOXEL_PAD * max(1, math.ceil(max(n_vox, default=1) / VOXEL_PAD))
+    # The reserves draw from their own stream, so that the layout at the start of an episode is
+    # the same bank with and without respawn.
+    rng_reserve = np.random.default_rng(
+        np.random.SeedSequence([seed, zlib.crc32(desc.name.encode()), 1])
+    )
     if ob.pick == "cycle" or len(ob.assets) <= 1:
         slot_asset = np.broadcast_to(
             np.arange(k_slots) % max(len(ob.assets), 1), (n_layouts, k_slots)
         ).copy()
     else:
-        slot_asset = rng.integers(0, len(ob.assets), size=(n_layouts, k_slots))
+        slot_asset = rng.integers(0, len(ob.assets), size=(n_layouts, max(ob.count, 1)))
+        n_res = k_slots - slot_asset.shape[1]
+        res = rng_reserve.integers(0, len(ob.assets), size=(n_layouts, n_res))
+        slot_asset = np.concatenate([slot_asset, res], axis=1)
     obj_pos = np.zeros((n_layouts, k_slots, 3))
     obj_yaw = np.zeros((n_layouts, k_slots))
     vox_pos = np.zeros((n_layouts, k_slots, v_max, 3))
@@ -380,16 +392,17 @@ def sample_layouts(
     blocked = _dilate_xy((occ != 0).any(axis=3), g_cells)
     (rx0, ry0), (rx1, ry1) = ob.region or desc.interior
     tol = 1e-9 * pitch
-    for k in range(ob.count):
+    for k in range(n_slots):
+        r_k = rng if k < ob.count else rng_reserve
         for a, prep in enumerate(obj_prep):
             pending = np.flatnonzero(slot_asset[:, k] == a)
             if len(pending) == 0:
                 continue
             for _ in range(MAX_TRIES):
                 n = len(pending)
-                d = rng.uniform(ob.distance[0], ob.distance[1], n)
-                theta = rng.uniform(-np.pi, np.pi, n)
-                yaw = rng.uniform(-np.pi, np.pi, n)
+                d = r_k.uniform(ob.distance[0], ob.distance[1], n)
+                theta = r_k.uniform(-np.pi, np.pi, n)
+                yaw = r_k.uniform(-np.pi, np.pi, n)
                 pos = spawn[pending, :2] + d[:, None] * np.stack([np.cos(theta), np.sin(theta)], -1)
                 idx, hit = _raster_xy(prep.columns, prep.half, yaw, pos, np.ones(n), pitch)
                 idx, hit = idx.reshape(n, -1, 2), hit.reshape(n, -1)
@@ -409,7 +422,7 @@ def sample_layouts(
                 raise ValueError(
                     f"scene {desc.name}: could not place object slot {k} ({ob.assets[a]}) in "
                     f"{len(pending)} layouts after {MAX_TRIES} tries; widen objects.distance or "
-                    f"the region, or lower the object or obstacle counts"
+                    f"the region, or lower the object, reserve or obstacle counts"
                 )
         # Rasterize slot k for every layout (grouped by asset), and close its columns.
         mask2d = np.zeros((n_layouts,) + grid[:2], bool)
@@ -473,6 +486,9 @@ def scene_info(desc: SceneDescriptor, arrays: dict[str, np.ndarray], seed: int) 
         sensor_radius=float(desc.sensor_radius),
         mode=desc.mode,
         seed=int(seed),
+        reserve_objects=int(desc.respawn.reserve if desc.respawn.on else 0),
+        respawn_min_distance=float(desc.respawn.min_distance),
+        respawn_destroy_s=float(desc.respawn.destroy_after_s),
     )
 
 
@@ -556,6 +572,7 @@ def build_bank(
     voxel_resolution: int = 16,
     use_cache: bool = True,
     mesh_dir: Path | None = None,
+    respawn: bool | int | None = None,
 ) -> SceneBank:
     """Build (or load from the on-disk cache) the scene bank of a scene.
 
@@ -567,11 +584,14 @@ def build_bank(
         use_cache: read / write ``<cache>/banks/*.npz`` (cache root ``$OCTOVOX_CACHE`` or
             ``~/.cache/octovox_jax``).
         mesh_dir: mesh folder, ``scenes/meshes`` by default.
+        respawn: override of the scene's respawn setting (``descriptor.with_respawn``); it is
+            part of the descriptor and so of the cache key.
 
     Returns:
         The bank, its arrays on the default JAX device (held once, shared by every env).
     """
     desc = load_scene(scene) if isinstance(scene, str) else scene
+    desc = with_respawn(desc, respawn)
     n_layouts = int(num_layouts if num_layouts is not None else desc.num_layouts)
     if n_layouts < 1:
         raise ValueError(f"num_layouts must be >= 1, got {n_layouts}")

@@ -31,11 +31,18 @@ it into dense arrays. Format (metres; yaws are always uniform in [-pi, pi) and n
         "height": [1.5, 3.0],          // capsule centre height range
         "clearance": 3.0,              // xy metres kept free of obstacles and objects
         "capsule_radius": 0.4, "capsule_height": 1.5  // the drone's collider (total height)
+      },
+      "respawn": {                     // optional, mode "objects" only (docs/respawn.md)
+        "on": true,                    // a new object appears when one is fully scanned
+        "reserve": 20,                 // reserve slots placed by the builder (objects' rules)
+        "min_distance": 5.0,           // xy metres from the completed object, when possible
+        "destroy_after_s": 5.0         // a completed object disappears this long after
       }
     }
 
 ``region`` defaults to the interior (inside the one-cell boundary walls). Unknown keys are an error,
-so a typo never silently falls back to a default.
+so a typo never silently falls back to a default. Without ``respawn`` (or with ``"on": false``) a
+scene has no reserve slots: its ``objects.count`` objects are all there is.
 """
 
 from __future__ import annotations
@@ -113,6 +120,26 @@ class SpawnRules:
 
 
 @dataclasses.dataclass(frozen=True)
+class RespawnRules:
+    """Unity's ``RespawnOnCollection`` (TrainingAreaController3D; docs/respawn.md).
+
+    Attributes:
+        on: when an object is fully scanned, a reserve slot becomes active.
+        reserve: reserve slots per layout, placed after the ``objects.count`` slots with the same
+            rules (distance from the spawn, gap, region); 0 when ``on`` is false.
+        min_distance: xy metres a respawned object keeps from the one just completed when a
+            reserve that far exists (Unity: ``minRespawnDistanceFromLastCollected`` = 5 m).
+        destroy_after_s: a completed object is removed (no occlusion, collision or scan) this many
+            seconds after its completion (Unity: ``TimeBeforeDestroy`` = 5 s).
+    """
+
+    on: bool = False
+    reserve: int = 0
+    min_distance: float = 5.0
+    destroy_after_s: float = 5.0
+
+
+@dataclasses.dataclass(frozen=True)
 class SceneDescriptor:
     """A scene: volume, grid, obstacles, objects of interest and spawn rules (module docstring).
 
@@ -128,6 +155,7 @@ class SceneDescriptor:
         obstacles: obstacle groups.
         objects: object rules.
         spawn: spawn rules.
+        respawn: respawn rules (off by default).
     """
 
     name: str
@@ -141,6 +169,7 @@ class SceneDescriptor:
     obstacle_gap: float = 0.5
     obstacles: tuple[ObstacleGroup, ...] = ()
     objects: ObjectRules = ObjectRules()
+    respawn: RespawnRules = RespawnRules()
 
     @property
     def grid_shape(self) -> tuple[int, int, int]:
@@ -234,6 +263,14 @@ def parse_descriptor(data: dict[str, Any], manifest: dict | None = None) -> Scen
         gap=float(ob.get("gap", 1.0)),
         region=_region(ob.get("region"), f"scene {name}: objects.region"),
     )
+    rs = dict(data.get("respawn", {}))
+    _check_keys(rs, RespawnRules, f"scene {name}: respawn")
+    respawn = RespawnRules(
+        on=bool(rs.get("on", False)),
+        reserve=int(rs.get("reserve", 0)),
+        min_distance=float(rs.get("min_distance", 5.0)),
+        destroy_after_s=float(rs.get("destroy_after_s", 5.0)),
+    )
     desc = SceneDescriptor(
         name=str(name),
         description=str(data.get("description", "")),
@@ -246,6 +283,7 @@ def parse_descriptor(data: dict[str, Any], manifest: dict | None = None) -> Scen
         obstacles=tuple(groups),
         objects=objects,
         spawn=spawn,
+        respawn=respawn,
     )
     _validate(desc, manifest)
     return desc
@@ -265,6 +303,13 @@ def _validate(d: SceneDescriptor, manifest: dict | None) -> None:
         raise ValueError(f"{where}: mode {d.mode!r} needs objects.count >= 1 and assets")
     if d.num_layouts < 1 or any(g.count < 0 for g in d.obstacles):
         raise ValueError(f"{where}: num_layouts must be >= 1 and counts >= 0")
+    r = d.respawn
+    if r.on and (d.mode != "objects" or r.reserve < 1):
+        raise ValueError(f"{where}: respawn.on needs mode 'objects' and respawn.reserve >= 1")
+    if not r.on and r.reserve:
+        raise ValueError(f"{where}: respawn.reserve must be 0 when respawn.on is false")
+    if r.reserve < 0 or r.min_distance < 0 or r.destroy_after_s < 0:
+        raise ValueError(f"{where}: respawn.reserve, min_distance and destroy_after_s must be >= 0")
     if min(d.grid_shape) < 3:
         raise ValueError(f"{where}: grid {d.grid_shape} too small for boundary walls")
     if manifest is None:
@@ -281,6 +326,46 @@ def _validate(d: SceneDescriptor, manifest: dict | None) -> None:
             )
         if manifest[a].role != assets.ROLE_OBJECT:
             raise ValueError(f"{where}: asset {a!r} is an obstacle, not an object of interest")
+
+
+def with_respawn(desc: SceneDescriptor, respawn: bool | int | None) -> SceneDescriptor:
+    """The descriptor with its respawn setting overridden (the env's ``respawn=`` override).
+
+    Args:
+        desc: the scene descriptor.
+        respawn: None keeps the scene's setting; False turns respawn off (no reserve slots);
+            True turns it on with the scene's reserve count; an int N >= 1 turns it on with N
+            reserve slots (0 is the same as False).
+
+    Raises:
+        ValueError: for another value, or True on a scene without a reserve count.
+    """
+    if respawn is None:
+        return desc
+    if isinstance(respawn, bool):
+        if not respawn:
+            return dataclasses.replace(desc, respawn=RespawnRules(
+                min_distance=desc.respawn.min_distance,
+                destroy_after_s=desc.respawn.destroy_after_s,
+            ))  # fmt: skip
+        if desc.respawn.reserve < 1:
+            raise ValueError(
+                f"scene {desc.name} has no respawn.reserve; pass respawn=N (reserve slots)"
+            )
+        out = dataclasses.replace(desc, respawn=dataclasses.replace(desc.respawn, on=True))
+    elif isinstance(respawn, int) and respawn >= 0:
+        if respawn == 0:
+            return with_respawn(desc, False)
+        out = dataclasses.replace(
+            desc, respawn=dataclasses.replace(desc.respawn, on=True, reserve=int(respawn))
+        )
+    else:
+        raise ValueError(
+            "respawn must be None (the scene's setting), True, False or an int >= 0, "
+            f"got {respawn!r}"
+        )
+    _validate(out, None)
+    return out
 
 
 def scene_path(name: str) -> Path:

@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from octovox_jax.scenes import assets, descriptor, voxelize
+from octovox_jax.scenes import assets, builder, descriptor, voxelize
 from octovox_jax.scenes.bank import (
     BOUNDARY,
     OBJECT0,
@@ -64,8 +64,12 @@ def check_contract(bank: SceneBank, desc: descriptor.SceneDescriptor) -> None:
 
 
 def test_contract_island_small(small):
-    check_contract(small, descriptor.load_scene("island-small"))
-    assert small.info.max_objects == 6 and small.info.asset_grid_size == 16
+    desc = descriptor.load_scene("island-small")
+    check_contract(small, desc)
+    # 6 objects placed at the start and the respawn reserves after them (docs/respawn.md).
+    assert desc.objects.count == 6 and desc.respawn.on and desc.respawn.reserve >= 1
+    assert small.info.max_objects == 6 + desc.respawn.reserve and small.info.asset_grid_size == 16
+    assert small.info.reserve_objects == desc.respawn.reserve
 
 
 def test_same_seed_same_bank_other_seed_differs(small):
@@ -114,12 +118,14 @@ def test_object_cells_cover_the_mesh_and_nothing_else(scene, small):
 
 
 def test_objects_keep_their_gap_and_distance(small):
+    # Every slot, the respawn reserves included: same distance, ground height, gap and clearance.
     desc = descriptor.load_scene("island-small")
     occ = np.asarray(small.occ)
     g = int(np.ceil(desc.objects.gap / desc.pitch))
     spawn = np.asarray(small.spawn_pos)
+    p = desc.pitch
     for layout in range(L):
-        for k in range(6):
+        for k in range(small.info.max_objects):
             cols = np.argwhere((occ[layout] == OBJECT0 + k).any(axis=2))
             assert len(cols)
             for i, j in cols:
@@ -129,6 +135,9 @@ def test_objects_keep_their_gap_and_distance(small):
             d = np.linalg.norm(np.asarray(small.obj_pos[layout, k, :2]) - spawn[layout, :2])
             assert desc.objects.distance[0] - 1e-4 <= d <= desc.objects.distance[1] + 1e-4
             assert float(small.obj_pos[layout, k, 2]) == 0.0
+            # No cell of the object comes closer to the spawn than the clearance (box distance).
+            near = np.clip(spawn[layout, :2], cols * p, (cols + 1) * p) - spawn[layout, :2]
+            assert np.linalg.norm(near, axis=1).min() >= desc.spawn.clearance - 1e-6
 
 
 def test_voxels_every_object_its_cells_and_the_asset_grid(small):
@@ -283,3 +292,46 @@ def test_bank_cache(tmp_path, monkeypatch):
     assert len(list((tmp_path / "banks").glob("island-small-*.npz"))) == 3
     fresh = _np(build_bank("island-small", num_layouts=3, seed=5, use_cache=False))
     assert np.array_equal(fresh["vox_pos"], a["vox_pos"])
+
+
+def test_respawn_reserves_follow_the_initial_objects():
+    on = _np(build_bank("island-small", num_layouts=3, seed=4, use_cache=False))
+    off_bank = build_bank("island-small", num_layouts=3, seed=4, use_cache=False, respawn=False)
+    off = _np(off_bank)
+    assert off_bank.info.max_objects == 6 and off_bank.info.reserve_objects == 0
+    # The reserves are drawn after the 6 objects: the start of an episode is the same layout.
+    for f in ("obj_class", "obj_asset", "obj_pos", "obj_yaw", "vox_pos", "vox_valid"):
+        assert np.array_equal(on[f][:, :6], off[f]), f
+    assert np.array_equal(np.where(on["occ"] < OBJECT0 + 6, on["occ"], 0), off["occ"])
+    n = build_bank("island-small", num_layouts=3, seed=4, use_cache=False, respawn=3)
+    assert n.info.max_objects == 9 and n.info.reserve_objects == 3
+    assert np.array_equal(np.asarray(n.obj_pos)[:, :6], off["obj_pos"])
+
+
+def test_respawn_descriptor_rules_and_cache_key():
+    desc = descriptor.load_scene("island-small")
+    keys = {
+        builder.bank_cache_path(descriptor.with_respawn(desc, r), 4, 0, 16)
+        for r in (None, False, 3, True)
+    }
+    assert len(keys) == 3  # None and True are the scene's own setting
+    for bad in (-1, 1.5, "on"):
+        with pytest.raises(ValueError, match="respawn must be"):
+            descriptor.with_respawn(desc, bad)
+    with pytest.raises(ValueError, match="respawn.on needs mode 'objects'"):
+        descriptor.with_respawn(descriptor.load_scene("darpa-obj"), 2)
+    data = {
+        "name": "x",
+        "size": [32, 32, 16],
+        "pitch": 0.5,
+        "sensor_radius": 8,
+        "objects": {"assets": ["car"], "count": 1},
+        "spawn": {"region": [[10, 10], [20, 20]]},
+    }
+    for rs, msg in (({"on": True}, "reserve >= 1"), ({"reserve": 2}, "must be 0 when"),
+                    ({"on": True, "reserve": 2, "min_distance": -1}, ">= 0"),
+                    ({"on": True, "reserve": 2, "delay": 1}, "unknown keys")):  # fmt: skip
+        with pytest.raises(ValueError, match=msg):
+            descriptor.parse_descriptor({**data, "respawn": rs})
+    ok = descriptor.parse_descriptor({**data, "respawn": {"on": True, "reserve": 2}})
+    assert ok.respawn == descriptor.RespawnRules(True, 2, 5.0, 5.0)

@@ -92,6 +92,7 @@ def test_scenes_folder_override(tmp_path, monkeypatch):
     raw["obstacles"] = [{"asset": "barrel", "count": 2}]
     raw["objects"] = {"assets": ["chair"], "count": 2, "distance": [2, 4], "gap": 0.5}
     raw["spawn"] = {"region": [[5, 5], [7, 7]], "height": [1.0, 2.0], "clearance": 1.0}
+    raw.pop("respawn")  # a 12 m room has no space for island-small's reserve objects
     (tmp_path / "pocket.json").write_text(json.dumps(raw))
     monkeypatch.setenv("OCTOVOX_SCENES", str(tmp_path))
     assert descriptor.list_scenes() == ["pocket"]
