@@ -14,6 +14,9 @@ import jax.numpy as jnp
 from flax import struct
 
 REWARD_PROFILES = ("thesis", "unity")
+# Physics steps per decision in the thesis' Unity build (DecisionRequester DecisionPeriod 5,
+# TakeActionsBetweenDecisions 1): the unity profile pays its per-step terms this many times.
+UNITY_DECISION_PERIOD = 5.0
 
 # Every reward term the env can emit; each is reported as the metric ``reward/<term>``.
 REWARD_TERMS = (
@@ -33,7 +36,10 @@ REWARD_TERMS = (
 
 @struct.dataclass
 class RewardParams:
-    """Traced reward constants (per decision). Switches come from the agent; scales live here.
+    """Traced reward constants. Switches come from the agent; scales live here.
+
+    Every scale is per payment; a term is paid ``<term>_repeat`` times per decision where such a
+    field exists (once otherwise).
 
     The voxel reward per newly scanned voxel is ``voxel_per_voxel * strength`` where the strength is
     the agent's (25/50/75/100 %); normalized agents get ``n / (2 + n)`` instead.
@@ -49,10 +55,18 @@ class RewardParams:
     forward: jnp.ndarray  # f32[] bonus when the forward input exceeds forward_threshold
     forward_threshold: jnp.ndarray  # f32[] forward input above which the bonus is paid
     min_speed: jnp.ndarray  # f32[] scale of the min-speed penalty -(err / (2 + err))
-    shortest_path_walk: jnp.ndarray  # f32[] walk-alignment reward scale
-    shortest_path_look: jnp.ndarray  # f32[] look-alignment reward scale
-    shortest_path_speed: jnp.ndarray  # f32[] directional-speed penalty scale
+    shortest_path_walk: jnp.ndarray  # f32[] walk reward scale: (1 - p * |walk| / 180)^8 * scale
+    shortest_path_look: jnp.ndarray  # f32[] look reward scale: (1 - p * |look| / 180)^8 * scale
+    shortest_path_speed: jnp.ndarray  # f32[] directional-speed penalty scale (SpeedErrStrength)
+    shortest_path_power: jnp.ndarray  # f32[] exponent of the walk and look rewards (8)
     detection: jnp.ndarray  # f32[] reward per detection (or for c / (2 + c) when normalized)
+    # How many times a term is paid per decision (docs/rewards.md). Unity pays these four on every
+    # physics step (DecisionPeriod 5, actions repeated in between) with the decision's values;
+    # the thesis text states its rewards per decision.
+    forward_repeat: jnp.ndarray  # f32[] forward bonus
+    min_speed_repeat: jnp.ndarray  # f32[] min-speed penalty
+    octree_repeat: jnp.ndarray  # f32[] R_OCT
+    linger_repeat: jnp.ndarray  # f32[] R_LIN
 
 
 def reward_params(profile: str = "thesis") -> RewardParams:
@@ -79,10 +93,17 @@ def reward_params(profile: str = "thesis") -> RewardParams:
         forward=f(0.001),
         forward_threshold=f(0.1),
         min_speed=f(1.0),
-        shortest_path_walk=f(0.001),
-        shortest_path_look=f(0.001),
-        shortest_path_speed=f(0.001),
+        # The thesis text gives no shortest-path formula or constants: both profiles use Unity's
+        # ShortestPathAgentTrain rule and constants (docs/rewards.md).
+        shortest_path_walk=f(0.01),
+        shortest_path_look=f(0.01),
+        shortest_path_speed=f(1.0),
+        shortest_path_power=f(8.0),
         detection=f(1.0),
+        forward_repeat=f(1.0 if thesis else UNITY_DECISION_PERIOD),
+        min_speed_repeat=f(1.0 if thesis else UNITY_DECISION_PERIOD),
+        octree_repeat=f(1.0 if thesis else UNITY_DECISION_PERIOD),
+        linger_repeat=f(1.0 if thesis else UNITY_DECISION_PERIOD),
     )
 
 
@@ -96,3 +117,36 @@ class EpisodeConfig:
     target_speed: float = 2.0  # m/s, the speed the min-speed penalty asks for
     scanned_fraction_done: float = 1.0  # episode ends when this fraction of all voxels is scanned
     object_scanned_threshold: float = 1.0  # an object counts as scanned at this voxel fraction
+
+
+# ---- thesis-comparable metrics (docs/rewards.md) ------------------------------------------------
+# The thesis' tables score against its two environments' leaf counts: the large one is 160 x 160 m
+# with the height limited to 10 m (4000 / 500 / 62.5 leaves of 4 / 8 / 16 m), the small one 32 x 32
+# x 16 m (8 / 4 / 2 leaves on each horizontal axis, 4 / 2 / 1 vertically: 256 / 32 / 4 leaves).
+THESIS_SMALL_VOLUME = 32.0 * 32.0 * 16.0  # m^3
+THESIS_LARGE_VOLUME = 160.0 * 160.0 * 10.0  # m^3
+THESIS_SMALL_SIDE = 32.0  # m: scenes no wider than this count as the thesis' small environment
+# f1_thesis = 2 / (F1_THESIS_OBJECTS / objects + F1_THESIS_VOLUME / visited_volume_thesis): a fit
+# to the thesis' Table 4.5 (not a formula the thesis states), see ``f1_thesis``.
+F1_THESIS_OBJECTS = 3.6
+F1_THESIS_VOLUME = 724.0
+
+
+def thesis_leaf_count(size: tuple[float, float, float], leaf: float) -> float:
+    """Leaf count of the thesis environment that a scene of ``size`` stands for.
+
+    Args:
+        size: the scene's (x, y, z) size in metres; its larger horizontal side picks the small
+            (<= 32 m) or the large thesis environment.
+        leaf: leaf edge in metres (4, 8, 16 in the thesis).
+
+    Returns:
+        The thesis' leaf count, e.g. 4000 / 500 / 62.5 (large) or 256 / 32 / 4 (small).
+
+    Raises:
+        ValueError: for a leaf edge or a size that is not positive.
+    """
+    if leaf <= 0 or min(size) <= 0:
+        raise ValueError(f"leaf and size must be > 0, got leaf={leaf}, size={tuple(size)}")
+    small = max(size[0], size[1]) <= THESIS_SMALL_SIDE
+    return (THESIS_SMALL_VOLUME if small else THESIS_LARGE_VOLUME) / float(leaf) ** 3

@@ -23,7 +23,9 @@ PART_SIZES = {
     "octree": 17,  # look radius + 8 octants x (node density, intersect ratio)
     "linger": 1,  # t_n
     "pigeon": 6,  # unit vectors to north and to the sun, body frame
-    "oracle": 2,  # walk angle and look angle to the nearest unscanned object, / 180 degrees
+    # signed horizontal walk and look angles to the nearest unscanned object, / 180 degrees
+    # (positive: the target is to the left, as Unity's signed angles)
+    "oracle": 2,
     "detector": 1,  # detections this decision
     "curiosity": 1,  # class density e
     "entropy": 1,  # S_LIN(e)
@@ -99,7 +101,9 @@ def vector_obs(
     class_density: jax.Array,
     s_lin: jax.Array,
 ) -> jax.Array:
-    """The per-decision vector f32[D] of ``layout``'s parts (angles in radians, reported / 180 deg).
+    """The per-decision vector f32[D] of ``layout``'s parts (signed angles in radians, in
+    (-pi, pi], reported / 180 deg so that the agent can tell a target on its left from one on its
+    right).
 
     ``octree`` is a thunk so agents without octree observations never compute them.
     """

@@ -165,7 +165,8 @@ def bookkeeping(test: str | None, roll: RolloutResult, dt: float) -> dict[str, A
     log = roll.log
     out: dict[str, Any] = {}
     if test == "obj-goal":
-        per = M.obj_goal_episodes(log.objects, log.path, dt, alive=log.alive)
+        meters = M.goal_spawn_distance(roll.goal_times, roll.goal_centres, roll.start_pos)
+        per = M.obj_goal_episodes(log.objects, log.path, dt, alive=log.alive, goal_meters=meters)
         out["summary"] = M.obj_goal_summary(per)
     elif test == "env-goal":
         per = M.env_goal_episodes(log.coverage, dt, alive=log.alive)

@@ -17,8 +17,10 @@ completed objects first reaches ``i`` (in the sequential darpa-obj scene one obj
 time, so that is the i-th object). "Time to goal i" is the time from goal ``i - 1`` (the spawn for
 i = 1) to goal ``i``, as in Table 4.7 whose "Avg. Time to Goal" is the mean of the three intervals
 (explorer-entropy-8: 82, 106, 80 -> 89); "total time" is the time at the last goal. Seconds per
-metre of an interval is its time over the path flown in it; "Avg. s/m btw. Goals" is the mean of
-the reached intervals' s/m.
+metre of an interval is its time over the goal's spawn distance from the drone's start, as the Unity
+code's ``collectionMeters`` (the goal's distance from the spawn pivot, which is the drone's start
+position); "Avg. s/m btw. Goals" is the mean of the reached intervals' s/m. The same ratio over the
+path flown in the interval is kept as ``s_per_m_path`` (docs/rewards.md).
 
 DARPA env-goal (Table 4.8): the time to 10 %, 20 %, ..., 100 % coverage of the lower half of the
 volume ("TTC"), the first decision at which the coverage reaches the level (minus ``tol``, so that a
@@ -30,6 +32,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+
+from octovox_jax.env.config import F1_THESIS_OBJECTS, F1_THESIS_VOLUME, thesis_leaf_count
 
 COVERAGE_LEVELS = tuple(round(0.1 * i, 1) for i in range(1, 11))  # 10 %, 20 %, ..., 100 %
 NUM_GOALS = 3  # darpa-obj shows three objects, one after the other
@@ -95,12 +99,39 @@ def _at(series: np.ndarray, decision: np.ndarray, initial: np.ndarray | float = 
     return np.where(decision < 0, np.nan, vals)
 
 
+def goal_spawn_distance(
+    goal_times: np.ndarray, centres: np.ndarray, start: np.ndarray, num_goals: int = NUM_GOALS
+) -> np.ndarray:
+    """Spawn distance of each goal in the order the goals were completed (Unity's
+    ``collectionMeters``: the distance from the spawn pivot, the drone's start, to the goal).
+
+    Args:
+        goal_times: f[E, K] decision at which each object slot was completed (< 0: never).
+        centres: f[E, K, 3] object centres (metres).
+        start: f[E, 3] the drone's start position.
+        num_goals: G.
+
+    Returns:
+        f64[E, G] metres; NaN for goals that were not completed.
+    """
+    goal_times = np.asarray(goal_times, np.float64)
+    dist = np.linalg.norm(np.asarray(centres, np.float64) - np.asarray(start)[:, None], axis=-1)
+    order = np.argsort(np.where(goal_times >= 0, goal_times, np.inf), axis=1, kind="stable")
+    n_ep, k = goal_times.shape
+    out = np.full((n_ep, num_goals), np.nan)
+    for e in range(n_ep):
+        done = [j for j in order[e] if goal_times[e, j] >= 0][:num_goals]
+        out[e, : len(done)] = dist[e, done]
+    return out
+
+
 def obj_goal_episodes(
     objects_done: np.ndarray,
     path: np.ndarray,
     dt: float,
     num_goals: int = NUM_GOALS,
     alive: np.ndarray | None = None,
+    goal_meters: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Per-episode DARPA obj-goal numbers from a per-decision log.
 
@@ -110,6 +141,8 @@ def obj_goal_episodes(
         dt: simulated seconds per decision.
         num_goals: G, goals in the test.
         alive: bool[T, E] rows inside the episode (None: all).
+        goal_meters: f[E, G] spawn distance of goal i (``goal_spawn_distance``), the denominator
+            of the Unity-style s/m; None: those numbers are missing (NaN).
 
     Returns:
         Per-episode arrays (NaN = missing):
@@ -117,11 +150,15 @@ def obj_goal_episodes(
             ``time_at_goal`` f[E, G] seconds from the spawn to goal i;
             ``time_to_goal`` f[E, G] seconds from goal i - 1 (the spawn for i = 1) to goal i;
             ``path_to_goal`` f[E, G] metres flown from goal i - 1 to goal i;
-            ``s_per_m`` f[E, G] time_to_goal / path_to_goal;
+            ``goal_meters`` f[E, G] spawn distance of goal i;
+            ``s_per_m`` f[E, G] time_to_goal / goal_meters (Unity's collectionMeters);
+            ``s_per_m_path`` f[E, G] time_to_goal / path_to_goal;
             ``total_time`` f[E] time at the last goal (NaN unless all G were reached);
             ``avg_time_to_goal`` f[E] mean of the G intervals (NaN unless all were reached);
-            ``avg_s_per_m`` f[E] mean s/m over the reached intervals (NaN if none);
-            ``total_s_per_m`` f[E] time at the last reached goal / path flown to it;
+            ``avg_s_per_m``, ``avg_s_per_m_path`` f[E] mean s/m over the reached intervals (NaN
+            if none);
+            ``total_s_per_m`` f[E] time at the last reached goal / the reached goals' spawn
+            distances; ``total_s_per_m_path`` the same time / path flown to that goal;
             ``goals_reached`` i64[E].
     """
     objects_done = np.asarray(objects_done)
@@ -132,23 +169,35 @@ def obj_goal_episodes(
     prev_path = np.concatenate([np.zeros_like(path_at[:, :1]), path_at[:, :-1]], 1)
     interval = time_at - prev_time
     flown = path_at - prev_path
-    s_per_m = _safe_ratio(interval, flown)
+    s_per_m_path = _safe_ratio(interval, flown)
+    n_ep = step.shape[0]
+    if goal_meters is None:
+        meters = np.full((n_ep, num_goals), np.nan)
+    else:
+        meters = np.where(step >= 0, np.asarray(goal_meters, np.float64), np.nan)
+    s_per_m = _safe_ratio(interval, meters)
     reached = (step >= 0).sum(1)
     all_reached = reached == num_goals
     last = np.clip(reached - 1, 0, num_goals - 1)[:, None]
     t_last = np.take_along_axis(time_at, last, 1)[:, 0]
     p_last = np.take_along_axis(path_at, last, 1)[:, 0]
-    total_spm = _safe_ratio(t_last, np.where(reached > 0, p_last, np.nan))
+    total_spm_path = _safe_ratio(t_last, np.where(reached > 0, p_last, np.nan))
+    m_sum = np.where(reached > 0, np.sum(np.where(step >= 0, meters, 0.0), axis=1), np.nan)
+    total_spm = _safe_ratio(t_last, m_sum)
     return {
         "goal_step": step,
         "time_at_goal": time_at,
         "time_to_goal": interval,
         "path_to_goal": flown,
+        "goal_meters": meters,
         "s_per_m": s_per_m,
+        "s_per_m_path": s_per_m_path,
         "total_time": np.where(all_reached, time_at[:, -1], np.nan),
         "avg_time_to_goal": np.where(all_reached, interval.mean(axis=1), np.nan),
         "avg_s_per_m": _nanmean_rows(s_per_m),
+        "avg_s_per_m_path": _nanmean_rows(s_per_m_path),
         "total_s_per_m": total_spm,
+        "total_s_per_m_path": total_spm_path,
         "goals_reached": reached.astype(np.int64),
     }
 
@@ -247,16 +296,20 @@ def summarize(values: np.ndarray) -> dict[str, float | int | None]:
 def obj_goal_summary(per_episode: Mapping[str, np.ndarray]) -> dict[str, dict]:
     """Summaries (``summarize``) of every obj-goal number, one key per goal for the [E, G] ones.
 
-    Keys: ``time_to_goal_{i}``, ``time_at_goal_{i}``, ``path_to_goal_{i}``, ``s_per_m_{i}``
-    (i = 1..G), ``total_time``, ``avg_time_to_goal``, ``avg_s_per_m``, ``total_s_per_m``,
+    Keys: ``time_to_goal_{i}``, ``time_at_goal_{i}``, ``path_to_goal_{i}``, ``goal_meters_{i}``,
+    ``s_per_m_{i}``, ``s_per_m_path_{i}`` (i = 1..G), ``total_time``, ``avg_time_to_goal``,
+    ``avg_s_per_m``, ``avg_s_per_m_path``, ``total_s_per_m``, ``total_s_per_m_path``,
     ``goals_reached`` and ``reached_goal_{i}`` (the fraction of episodes that reached goal i).
     """
     out: dict[str, dict] = {}
     g = per_episode["goal_step"].shape[1]
-    for name in ("time_to_goal", "time_at_goal", "path_to_goal", "s_per_m"):
+    per_goal = ("time_to_goal", "time_at_goal", "path_to_goal", "goal_meters", "s_per_m",
+                "s_per_m_path")  # fmt: skip
+    for name in per_goal:
         for i in range(g):
             out[f"{name}_{i + 1}"] = summarize(per_episode[name][:, i])
-    for name in ("total_time", "avg_time_to_goal", "avg_s_per_m", "total_s_per_m"):
+    for name in ("total_time", "avg_time_to_goal", "avg_s_per_m", "avg_s_per_m_path",
+                 "total_s_per_m", "total_s_per_m_path"):  # fmt: skip
         out[name] = summarize(per_episode[name])
     out["goals_reached"] = summarize(per_episode["goals_reached"].astype(np.float64))
     for i in range(g):
@@ -298,7 +351,40 @@ def f1_score(objects_scanned, objects_present, visited_volume, explorable_volume
     """
     scanned = np.asarray(objects_scanned, np.float64)
     present = np.asarray(objects_present, np.float64)
-    obj = np.where(present > 0, scanned / np.maximum(present, 1.0), 0.0)
+    # Capped at 1: with respawning objects more than were placed can be completed.
+    obj = np.where(present > 0, np.minimum(scanned / np.maximum(present, 1.0), 1.0), 0.0)
     vol = np.asarray(visited_volume, np.float64) / float(explorable_volume)
     s = obj + vol
     return np.where(s > 0, 2.0 * obj * vol / np.where(s > 0, s, 1.0), 0.0)
+
+
+def f1_thesis(objects_scanned, visited_volume_thesis) -> np.ndarray:
+    """The F1 of the thesis' tables, ``2 / (3.6 / objects + 724 / visited_volume_thesis)``.
+
+    A fit that reproduces the F1 values of the thesis' Table 4.5 within +-0.01 over its rows (0.012
+    at worst against the printed two-decimal values of its 11 rows), not a formula the thesis
+    states (docs/rewards.md); 0 where either part is 0. A host recomputation
+    of the env's ``f1_thesis`` metric.
+
+    Args:
+        objects_scanned: f[E] objects completed per episode.
+        visited_volume_thesis: f[E] the thesis' "Visited Volume (m^3)" (visited leaves x leaf
+            edge).
+    """
+    o = np.asarray(objects_scanned, np.float64)
+    v = np.asarray(visited_volume_thesis, np.float64)
+    ok = (o > 0) & (v > 0)
+    inv = F1_THESIS_OBJECTS / np.where(ok, o, 1.0) + F1_THESIS_VOLUME / np.where(ok, v, 1.0)
+    return np.where(ok, 2.0 / inv, 0.0)
+
+
+def leaves_visited_pct_thesis(leaves_visited, size, leaf: float) -> np.ndarray:
+    """Leaves visited as a percentage of the thesis environment's leaf count (Tables 4.3, 4.4).
+
+    Args:
+        leaves_visited: f[E] visited leaves per episode.
+        size: the scene's (x, y, z) size in metres (picks the small or the large environment).
+        leaf: leaf edge in metres.
+    """
+    count = thesis_leaf_count(tuple(float(x) for x in size), float(leaf))
+    return 100.0 * np.asarray(leaves_visited, np.float64) / count

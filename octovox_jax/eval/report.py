@@ -73,22 +73,26 @@ def _pm(summary: dict, key: str, digits: int = 2) -> str:
 
 OBJ_COLUMNS = (
     "Method", "Avg. Time to Goal #1", "Avg. Time to Goal #2", "Avg. Time to Goal #3",
-    "Avg. Time to Goal", "Avg. Total Time", "Avg. s/m btw. Goals", "Reached #1/#2/#3", "Episodes",
+    "Avg. Time to Goal", "Avg. Total Time", "Avg. s/m btw. Goals", "Avg. s/m (path flown)",
+    "Reached #1/#2/#3", "Episodes",
 )  # fmt: skip
 ENV_COLUMNS = (
     ("Method",) + tuple(f"TTC {int(round(100 * lv))}%" for lv in COVERAGE_LEVELS)
     + ("Final Coverage %", "Episodes")
 )  # fmt: skip
 INDEPTH = (
-    # (column, metric key, digits)
-    ("F1-score", "f1", 2),
+    # (column, metric key, digits). The thesis' Tables 4.3-4.5 columns first, in their order
+    # (episode length %, objects scanned, F1, leaf nodes visited and %, visited volume), then ours.
+    ("Episode Length %", "episode_length_pct", 0),
     ("Total Objects Scanned", "objects_scanned", 2),
+    ("F1-score (thesis fit)", "f1_thesis", 2),
+    ("F1-score (ours)", "f1", 2),
+    ("Octree Leaf Nodes Visited", "leaves_visited", 2),
+    ("Octree Leaf Nodes Visited %", "leaves_visited_pct_thesis", 2),
     ("Visited Volume (m^3)", "visited_volume_thesis", 0),
     ("Visited Volume (true m^3)", "visited_volume_m3", 0),
-    ("Leaves Visited", "leaves_visited", 1),
     ("% Explored", "explored_pct", 1),
     ("Voxels Scanned", "voxels_scanned", 0),
-    ("% Episode Length", "episode_length_pct", 1),
     ("Return", "return", 2),
 )
 
@@ -107,6 +111,7 @@ def table_row(result: dict) -> list[str]:
             _fmt(_mean(s, "avg_time_to_goal")),
             _fmt(_mean(s, "total_time")),
             _fmt(_mean(s, "avg_s_per_m"), 2),
+            _fmt(_mean(s, "avg_s_per_m_path"), 2),
             reached,
             str(n),
         ]
@@ -143,8 +148,9 @@ def _caption(test: str) -> str:
             "per decision): time to goal #i is measured from goal #i-1 (the spawn for #1), "
             "averaged over the episodes that reached it; Avg. Time to Goal is the mean of the "
             "three intervals and Avg. Total Time the time at goal #3 (both only over episodes "
-            "that reached all three); s/m is the time over the path flown between goals. '-': "
-            "never reached."
+            "that reached all three); s/m is the time to a goal over its spawn distance from the "
+            "drone's start (Unity's collectionMeters), the path-flown column the same time over "
+            "the path flown between goals. '-': never reached."
         )
     if test == "env-goal":
         return (
@@ -152,7 +158,12 @@ def _caption(test: str) -> str:
             "lower half of the volume, simulated seconds, averaged over the episodes that "
             "reached the level. '-': never reached."
         )
-    return "In-depth metrics (SPEC §9), mean ± std over episodes."
+    return (
+        "In-depth metrics, mean ± std over episodes, in the layout of the thesis' Tables 4.3-4.5: "
+        "F1 (thesis fit) is 2 / (3.6 / objects + 724 / visited volume), a fit to Table 4.5; F1 "
+        "(ours) the harmonic mean of the object and the true volume fractions; leaf nodes "
+        "visited % is over the thesis environment's leaf count (docs/rewards.md)."
+    )
 
 
 def comparison_markdown(results: Sequence[dict]) -> str:

@@ -98,6 +98,7 @@ class RolloutResult:
         start_yaw: f32[E] spawn yaws (radians).
         metrics: in-depth metrics at each episode's end (``env.episode_metrics``), f32[E] each.
         goal_times: f32[E, K] env's decision of completion per object slot (-1: never).
+        goal_centres: f32[E, K, 3] centre of each object slot of the episode's layout (metres).
         length: i32[E] decisions of each episode.
         trace: the final state of the trace episode (NumPy pytree of an ``OctovoxState``).
         trace_episode: which episode ``trace`` and ``log.trace_pos`` follow.
@@ -115,6 +116,7 @@ class RolloutResult:
     start_yaw: np.ndarray
     metrics: dict[str, np.ndarray]
     goal_times: np.ndarray
+    goal_centres: np.ndarray
     length: np.ndarray
     trace: Any
     trace_episode: int
@@ -241,6 +243,7 @@ class Evaluator:
             start_yaw=start_yaw,
             metrics={k: np.asarray(v) for k, v in metrics.items()},
             goal_times=np.asarray(core.goal_times),
+            goal_centres=np.asarray(env.obj_centre[np.asarray(core.layout)]),
             length=np.asarray(core.steps),
             trace=trace,
             trace_episode=cfg.trace_episode,

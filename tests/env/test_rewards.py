@@ -9,7 +9,9 @@ Two agents cover the terms and both kinds of wall: ``explorer-entropy-8`` (R_VOX
 with 8 m leaves, R_LIN scaled by S_LIN(e), walls end the episode) and ``voxel++050-constrained``
 (R_VOX at 50 %, R_LIN unscaled, the min-speed penalty off while voxels are in view, walls do not end
 the episode). The reward constants are an argument of the compiled step, so the thesis and unity
-profiles run through the same compiled function (one compile per agent).
+profiles run through the same compiled function (one compile per agent). The unity profile pays the
+forward bonus, the min-speed penalty, R_OCT and R_LIN on each of the 5 physics steps of a decision
+(``*_repeat`` = 5) and everything else once.
 """
 
 from __future__ import annotations
@@ -23,8 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from octovox_jax.env import observations as obs_lib
 from octovox_jax.env.config import REWARD_TERMS, reward_params
 from octovox_jax.env.env import OctovoxEnv, make_config
+from octovox_jax.env.rewards import RewardInputs, shortest_path
 from octovox_jax.maps.linger import linger_init
 from octovox_jax.scenes.bank import EMPTY, OBJECT0
 
@@ -32,6 +36,8 @@ SCENE = "island-small"
 EXPLORER = "explorer-entropy-8"
 VOXEL = "voxel++050-constrained"
 THESIS, UNITY = reward_params("thesis"), reward_params("unity")
+REPEAT = 5.0  # Unity's DecisionPeriod: physics steps per decision
+PER_STEP = ("forward", "min_speed", "octree", "linger")
 HOVER = np.zeros(4, np.float32)
 FORWARD = np.array([1.0, 0.0, 0.0, 0.0], np.float32)
 
@@ -195,7 +201,7 @@ def test_first_step_octree_term_is_new_leaves_times_the_profile_scale():
     state = s.reset(jax.random.PRNGKey(0))
     before = np.asarray(state.pipeline_state.octree.leaf)
     assert np.all(before == 0), "a fresh episode knows no leaf"
-    for rp, per_leaf in ((THESIS, 0.01), (UNITY, 0.1 / s.env.info.sensor_radius)):
+    for rp, per_leaf in ((THESIS, 0.01), (UNITY, REPEAT * 0.1 / s.env.info.sensor_radius)):
         out = s.step(state, HOVER, rp)
         after = np.asarray(out.pipeline_state.octree.leaf)
         new = int(np.sum((after != 0) & (before == 0)))
@@ -266,9 +272,21 @@ def test_boundary_wall_ends_the_episode_unless_constrained():
         assert set(hits) <= {0.0, -1.0} and hits.min() == -1.0
         assert float(state.metrics["collisions"]) == np.sum(hits == -1.0)
         if s.agent.constrained:
-            # Penalized at every decision it presses on the wall, the episode goes on.
+            # Penalized once per contact (Unity's OnCollisionEnter) however long it presses on.
             assert state.done == 0.0 and len(hits) == 12
-            assert np.sum(hits == -1.0) >= 2
+            assert np.sum(hits == -1.0) == 1
+            assert bool(state.pipeline_state.wall_contact), "still pressing on the wall"
+            # Away from the wall the contact ends; flying back into it is a new contact.
+            state = place(s, state, pos + np.array([3.0, 0, 0], np.float32), 0.0)
+            state = s.step(state, HOVER)
+            assert term(state, "collision") == 0.0
+            assert not bool(state.pipeline_state.wall_contact)
+            state = place(s, state, pos, math.pi, vel=(-4.0, 0.0, 0.0))
+            again = []
+            for _ in range(6):
+                state = s.step(state, FORWARD)
+                again.append(term(state, "collision"))
+            assert again.count(-1.0) == 1, again
         else:
             assert state.done == 1.0 and hits[-1] == -1.0 and np.sum(hits == -1.0) == 1
 
@@ -340,7 +358,7 @@ def _two_class_buffer(state):
 
 
 def test_entropy_modulates_linger_only_for_entropy_agents():
-    r_l = {"thesis": 0.001, "unity": 0.1}
+    r_l = {"thesis": 0.001, "unity": REPEAT * 0.1}
     for agent in (EXPLORER, VOXEL):
         s = sim(agent)
         assert s.agent.linger_entropy == (agent == EXPLORER)
@@ -366,3 +384,126 @@ def test_entropy_modulates_linger_only_for_entropy_agents():
             strength = 1.0 / (1.0 + e * e) if s.agent.linger_entropy else 1.0
             assert term(state, "linger") == pytest.approx(-0.01 * k * strength * 0.001, rel=1e-5)
         assert max(es) > 0.0, f"{agent}: nothing detected 1.5 m in front of object {slot}"
+
+
+def test_unity_profile_pays_per_step_terms_five_times_and_the_rest_once():
+    """The same decision under the thesis constants and under the thesis constants with Unity's
+    repeat factors: the four per-physics-step terms are 5x, every other term is unchanged."""
+    assert all(float(getattr(UNITY, f"{t}_repeat")) == REPEAT for t in PER_STEP)
+    assert all(float(getattr(THESIS, f"{t}_repeat")) == 1.0 for t in PER_STEP)
+    # Strongly typed f32 like reward_params' fields: the compiled step is reused, not retraced.
+    repeated = THESIS.replace(**{f"{t}_repeat": jnp.asarray(REPEAT, jnp.float32) for t in PER_STEP})
+    seen = set()
+    # explorer in front of an object: R_OCT, R_LIN, the forward bonus and R_VOX (once); voxel agent
+    # out of sight of every voxel: the min-speed penalty (off for the explorer, whose target speed
+    # is 0, and while voxels are in view).
+    for agent in (EXPLORER, VOXEL):
+        s = sim(agent)
+        if agent == EXPLORER:
+            slot, pos, yaw, _ = object_spot(s, gap=1.5)
+        else:
+            pos, yaw = high_spot(s), 0.0
+        state = place(s, s.reset(jax.random.PRNGKey(9)), pos, yaw)
+        state = with_linger_count(state, 29)
+        for _ in range(2):
+            once = s.step(state, FORWARD * 0.5, THESIS)
+            five = s.step(state, FORWARD * 0.5, repeated)  # same key: same scan, same physics
+            for t in REWARD_TERMS:
+                a, b = term(once, t), term(five, t)
+                want = REPEAT * a if t in PER_STEP else a
+                assert b == pytest.approx(want, rel=1e-5, abs=1e-9), (agent, t)
+                if a != 0.0:
+                    seen.add(t)
+            state = once
+    assert set(PER_STEP) <= seen, f"not every per-step term was exercised: {seen}"
+    assert {"voxel", "time"} <= seen
+
+
+def test_shortest_path_reward_is_unitys_rule():
+    """Hand values of Unity's ShortestPathAgentTrain reward for the explorer's switches."""
+    agent = sim(VOXEL).agent  # speed sensitivity to the FOV on
+
+    def inputs(walk_deg, look_deg, dist, along, in_view=False):
+        f = lambda v: jnp.asarray(v, jnp.float32)
+        return RewardInputs(
+            new_voxels=jnp.zeros((), jnp.int32), new_leaves=jnp.zeros((), jnp.int32),
+            look_radius=f(8.0), collided=jnp.zeros((), bool), linger_t=f(0.0), s_lin=f(1.0),
+            class_density=f(0.0), forward_input=f(0.0), speed_mean=f(2.0), target_speed=f(2.0),
+            voxels_in_view=jnp.asarray(in_view), walk_angle=f(math.radians(walk_deg)),
+            look_angle=f(math.radians(look_deg)), target_dist=f(dist), speed_to_target=f(along),
+            has_target=jnp.ones((), bool), detections=jnp.zeros((), jnp.int32),
+        )  # fmt: skip
+
+    # d = 11 - 1 = 10, strength 10 / 12; walk 90 deg, look -45 deg; 0.5 m/s towards the target
+    # against a target speed of 2: e = 1.5.
+    p = 10.0 / 12.0
+    want = (
+        0.01 * (1 - p * 90 / 180) ** 8 + 0.01 * (1 - p * 45 / 180) ** 8 - 1.5 / 3.5
+    )  # fmt: skip
+    for rp in (THESIS, UNITY):
+        assert float(shortest_path(inputs(90, -45, 11.0, 0.5), rp, agent)) == pytest.approx(
+            want, rel=1e-5
+        )
+        # Facing and flying at the target at the target speed: the full 0.02, no penalty.
+        assert float(shortest_path(inputs(0, 0, 11.0, 2.0), rp, agent)) == pytest.approx(0.02)
+        # Left and right are paid alike; voxels in view switch the speed penalty off.
+        left = float(shortest_path(inputs(30, 60, 4.0, 2.5), rp, agent))
+        right = float(shortest_path(inputs(-30, -60, 4.0, 2.5), rp, agent))
+        assert left == pytest.approx(right)
+        in_view = float(shortest_path(inputs(90, -45, 11.0, 0.5, True), rp, agent))
+        assert in_view == pytest.approx(want + 1.5 / 3.5, rel=1e-5)
+    # 1 m from the target (d = 0) the angles cost nothing.
+    assert float(shortest_path(inputs(180, 180, 1.0, 2.0), THESIS, agent)) == pytest.approx(0.02)
+
+
+def test_oracle_angles_are_signed_left_positive_and_errors_absolute():
+    s = sim(EXPLORER)
+    slot, pos, yaw, r = object_spot(s, gap=2.0)
+    state = s.reset(jax.random.PRNGKey(10))
+    core = state.pipeline_state
+    target = np.asarray(s.env.obj_centre[core.layout])[slot]
+    phi = math.atan2(target[1] - pos[1], target[0] - pos[0])  # the horizontal bearing to it
+    layout = obs_lib.ObsLayout(parts=("oracle",))
+    errs = []
+    for turn in (30.0, -30.0):
+        # Heading turned `turn` degrees clockwise from the bearing: the target is `turn` degrees
+        # to the left (counter-clockwise positive). Drifting 1 m/s at the bearing + 60 deg.
+        drift = phi + math.radians(60.0)
+        placed = place(s, state, pos, phi - math.radians(turn),
+                       vel=(math.cos(drift), math.sin(drift), 0.0))  # fmt: skip
+        c = placed.pipeline_state
+        walk, look, dist, along, has, _ = s.env._angles(c)
+        assert bool(has) and float(dist) > 0.0
+        assert math.degrees(float(look)) == pytest.approx(turn, abs=1e-3)
+        assert math.degrees(float(walk)) == pytest.approx(-60.0, abs=1e-3)
+        assert float(along) == pytest.approx(math.cos(math.radians(60.0)), abs=1e-5)
+        vec = obs_lib.vector_obs(
+            layout, drone=c.drone, spawn=c.spawn, size=jnp.ones(3), target_speed=0.0,
+            octree=lambda: None, linger=0.0, walk_angle=walk, look_angle=look, detections=0,
+            class_density=0.0, s_lin=1.0,
+        )  # fmt: skip
+        np.testing.assert_allclose(np.asarray(vec), [-60.0 / 180.0, turn / 180.0], atol=1e-5)
+        # The metric is the absolute error, whichever side the target is on.
+        out = s.step(placed, HOVER)
+        errs.append(float(out.metrics["look_error_deg"]))
+    # Both about 30 degrees (the drift moves the bearing a little, to opposite sides).
+    assert all(20.0 < e < 40.0 for e in errs), errs
+    assert errs[0] + errs[1] == pytest.approx(60.0, abs=2.0)
+
+
+def test_thesis_metrics_in_the_env_match_the_host_formulas():
+    from octovox_jax.eval import metrics as M
+
+    s = sim(EXPLORER)
+    state = s.reset(jax.random.PRNGKey(11))
+    for _ in range(3):
+        state = s.step(state, FORWARD)
+    m = {k: float(v) for k, v in state.metrics.items()}
+    assert m["leaves_visited"] >= 1
+    # island-small (32 x 32 x 16 m) with 8 m leaves: the thesis' small environment has 32 leaves.
+    assert m["leaves_visited_pct_thesis"] == pytest.approx(100.0 * m["leaves_visited"] / 32.0)
+    assert m["visited_volume_thesis"] == pytest.approx(8.0 * m["leaves_visited"])
+    want = float(M.f1_thesis(m["objects_scanned"], m["visited_volume_thesis"]))
+    assert m["f1_thesis"] == pytest.approx(want, abs=1e-7)
+    if m["objects_scanned"] == 0:
+        assert m["f1_thesis"] == 0.0 and m["f1"] == 0.0

@@ -50,17 +50,43 @@ def test_straight_flight_times_and_seconds_per_metre():
     pos, objs, reached_at = straight_flight(goals, speed=2.0)
     assert reached_at == [150, 350, 600]
     path = M.path_length(pos, start=np.zeros(3))
-    per = M.obj_goal_episodes(objs[:, None], path[:, None], DT)
+    # Unity's collectionMeters: each goal's distance from the start (the origin): 30, 50, 0 m.
+    meters = np.array([[30.0, 50.0, 0.0]])
+    per = M.obj_goal_episodes(objs[:, None], path[:, None], DT, goal_meters=meters)
     np.testing.assert_array_equal(per["goal_step"][0], [150, 350, 600])
     np.testing.assert_allclose(per["time_to_goal"][0], [15.0, 20.0, 25.0])
     np.testing.assert_allclose(per["time_at_goal"][0], [15.0, 35.0, 60.0])
     np.testing.assert_allclose(per["path_to_goal"][0], [30.0, 40.0, 50.0], atol=1e-9)
-    np.testing.assert_allclose(per["s_per_m"][0], [0.5, 0.5, 0.5])
+    np.testing.assert_allclose(per["s_per_m_path"][0], [0.5, 0.5, 0.5])
     assert per["total_time"][0] == pytest.approx(60.0)
     assert per["avg_time_to_goal"][0] == pytest.approx(20.0)  # Table 4.7: mean of intervals
-    assert per["avg_s_per_m"][0] == pytest.approx(0.5)
-    assert per["total_s_per_m"][0] == pytest.approx(0.5)
+    assert per["avg_s_per_m_path"][0] == pytest.approx(0.5)
+    assert per["total_s_per_m_path"][0] == pytest.approx(0.5)
     assert per["goals_reached"][0] == 3
+    # Over the spawn distance: 15 / 30, 20 / 50, and none for the goal at the start (0 m).
+    np.testing.assert_allclose(per["s_per_m"][0, :2], [0.5, 0.4])
+    assert np.isnan(per["s_per_m"][0, 2])
+    assert per["avg_s_per_m"][0] == pytest.approx(0.45)
+    assert per["total_s_per_m"][0] == pytest.approx(60.0 / 80.0)
+    # Without spawn distances the Unity-style numbers are missing, never the path's.
+    bare = M.obj_goal_episodes(objs[:, None], path[:, None], DT)
+    assert np.isnan(bare["s_per_m"]).all() and np.isnan(bare["avg_s_per_m"][0])
+    assert M.obj_goal_summary(bare)["avg_s_per_m"]["mean"] is None
+
+
+def test_goal_spawn_distance_follows_the_completion_order():
+    start = np.array([[1.0, 2.0, 0.0], [0.0, 0.0, 0.0]])
+    centres = np.array([
+        [[4.0, 6.0, 0.0], [1.0, 2.0, 10.0], [1.0, 2.0, 0.5], [0.0, 0.0, 0.0]],
+        [[3.0, 4.0, 0.0], [0.0, 0.0, 1.0], [6.0, 8.0, 0.0], [9.0, 9.0, 9.0]],
+    ])  # fmt: skip
+    # Episode 0 completed slot 2 first (decision 5), then slot 0 (decision 9); slot 1 never.
+    # Episode 1 completed slots 3, 1 and 2 (decisions 1, 7, 7: a tie keeps the slot order).
+    times = np.array([[9.0, -1.0, 5.0, -1.0], [-1.0, 7.0, 7.0, 1.0]])
+    got = M.goal_spawn_distance(times, centres, start, num_goals=3)
+    np.testing.assert_allclose(got[0, :2], [0.5, 5.0])
+    assert np.isnan(got[0, 2])
+    np.testing.assert_allclose(got[1], [math.sqrt(3 * 81.0), 1.0, 10.0])
 
 
 def test_scanning_time_counts_in_the_interval_but_not_in_the_path():
@@ -71,9 +97,9 @@ def test_scanning_time_counts_in_the_interval_but_not_in_the_path():
     path = M.path_length(pos, start=np.zeros(3))
     per = M.obj_goal_episodes(objs[:, None], path[:, None], DT)
     np.testing.assert_allclose(per["time_to_goal"][0], [5.0, 1.0, 2.0])
-    np.testing.assert_allclose(per["s_per_m"][0], [0.5, 0.2, 0.4])
-    assert per["avg_s_per_m"][0] == pytest.approx((0.5 + 0.2 + 0.4) / 3)
-    assert per["total_s_per_m"][0] == pytest.approx(8.0 / 20.0)
+    np.testing.assert_allclose(per["s_per_m_path"][0], [0.5, 0.2, 0.4])
+    assert per["avg_s_per_m_path"][0] == pytest.approx((0.5 + 0.2 + 0.4) / 3)
+    assert per["total_s_per_m_path"][0] == pytest.approx(8.0 / 20.0)
 
 
 def test_goal_never_reached_is_missing_not_zero():
@@ -89,8 +115,8 @@ def test_goal_never_reached_is_missing_not_zero():
     np.testing.assert_array_equal(per["goal_step"], [[10, 30, 60], [20, -1, -1], [-1, -1, -1]])
     assert np.isnan(per["time_to_goal"][1, 1]) and np.isnan(per["time_to_goal"][2]).all()
     assert np.isnan(per["total_time"][1:]).all() and np.isnan(per["avg_time_to_goal"][1:]).all()
-    np.testing.assert_allclose(per["s_per_m"][:2, 0], [0.2, 0.2])
-    assert np.isnan(per["avg_s_per_m"][2])
+    np.testing.assert_allclose(per["s_per_m_path"][:2, 0], [0.2, 0.2])
+    assert np.isnan(per["avg_s_per_m_path"][2])
     summary = M.obj_goal_summary(per)
     # Goal 1: the mean over the two episodes that reached it; goal 3: only episode 0.
     assert summary["time_to_goal_1"]["mean"] == pytest.approx(1.5)
@@ -122,7 +148,7 @@ def test_two_goals_in_one_decision():
     per = M.obj_goal_episodes(objs, path, DT)
     np.testing.assert_array_equal(per["goal_step"][0], [2, 2, 3])
     np.testing.assert_allclose(per["time_to_goal"][0], [0.2, 0.0, 0.1])
-    assert np.isnan(per["s_per_m"][0, 1])  # zero time over zero metres has no s/m
+    assert np.isnan(per["s_per_m_path"][0, 1])  # zero time over zero metres has no s/m
 
 
 def test_env_goal_time_to_coverage():
@@ -181,3 +207,62 @@ def test_f1_by_hand():
     f1 = M.f1_score([2.0, 0.0, 3.0], [6.0, 6.0, 0.0], [1000.0, 0.0, 400.0], 4000.0)
     np.testing.assert_allclose(f1, [2 / 7, 0.0, 0.0])
     assert math.isclose(f1[0], 2 * (1 / 3) * (1 / 4) / (1 / 3 + 1 / 4))
+
+
+# ---- thesis-comparable in-depth metrics ----------------------------------------------------------
+
+# The thesis' Table 4.5 (mixed-focus agents): objects scanned, F1, visited volume (m^3).
+TABLE_4_5 = (
+    ("explorer-entropy-4", 0.54, 0.21, 310),
+    ("explorer-entropy-4-nolinger-noTrainEntropy", 0.17, 0.08, 281),
+    ("explorer-entropy-4-noTrainEntropy", 0.00, 0.00, 358),
+    ("explorer-entropy-8", 1.96, 0.30, 151),
+    ("explorer-entropy-8-nolinger", 1.77, 0.24, 117),
+    ("explorer-entropy-8-nolinger-noTrainEntropy", 1.83, 0.25, 120),
+    ("explorer-entropy-8-noTrainEntropy", 1.65, 0.27, 139),
+    ("explorer-entropy-16", 0.22, 0.05, 31),
+    ("explorer-entropy-16-nolinger", 0.78, 0.14, 74),
+    ("explorer-entropy-16-nolinger-noTrainEntropy", 1.18, 0.16, 79),
+    ("explorer-entropy-16-noTrainEntropy", 0.23, 0.05, 32),
+)
+
+
+def test_f1_thesis_reproduces_table_4_5():
+    objs = np.array([r[1] for r in TABLE_4_5])
+    vol = np.array([r[3] for r in TABLE_4_5], float)
+    f1 = M.f1_thesis(objs, vol)
+    # Rounded to two decimals as the table prints it (half a unit of the last digit of slack).
+    np.testing.assert_allclose(f1, [r[2] for r in TABLE_4_5], atol=0.01 + 0.005)
+    # Hand value for explorer-entropy-8: 2 / (3.6 / 1.96 + 724 / 151).
+    assert f1[3] == pytest.approx(2.0 / (3.6 / 1.96 + 724.0 / 151.0))
+    assert f1[3] == pytest.approx(0.3016, abs=1e-4)
+    # Zero when either part is zero (no division by zero).
+    np.testing.assert_array_equal(M.f1_thesis([0.0, 1.0, 0.0], [100.0, 0.0, 0.0]), [0, 0, 0])
+
+
+# The thesis' Tables 4.3 / 4.4 (large environment): leaf edge, leaves visited, leaves visited %.
+TABLE_4_3 = (
+    ("octree-4", 4, 87.16, 2.18),
+    ("octree-8", 8, 22.90, 4.58),
+    ("octree-16", 16, 1.69, 2.71),
+    ("octree-16-constrained", 16, 12.70, 20.32),
+    ("pathak-8", 8, 30.48, 6.10),
+    ("pathak-4", 4, 79.74, 1.99),
+)
+
+
+def test_leaves_visited_pct_reproduces_tables_4_3_and_4_4():
+    for name, leaf, visited, pct in TABLE_4_3:
+        got = M.leaves_visited_pct_thesis(visited, (160.0, 160.0, 20.0), leaf)
+        assert got == pytest.approx(pct, abs=0.01), name
+    # The small environment: 8 / 4 / 2 leaves on each horizontal axis, 4 / 2 / 1 vertically.
+    for leaf, count in ((4, 256), (8, 32), (16, 4)):
+        assert M.leaves_visited_pct_thesis(count / 2, (32.0, 32.0, 16.0), leaf) == 50.0
+    with pytest.raises(ValueError, match="leaf"):
+        M.leaves_visited_pct_thesis(1.0, (32.0, 32.0, 16.0), 0.0)
+
+
+def test_own_f1_caps_the_object_fraction_at_one():
+    # 8 objects completed of 6 placed (respawns): the object part is 1, not 4/3.
+    got = M.f1_score([8.0, 3.0], [6.0, 6.0], [500.0, 500.0], 1000.0)
+    np.testing.assert_allclose(got, [2 * 1.0 * 0.5 / 1.5, 2 * 0.5 * 0.5 / 1.0])

@@ -30,7 +30,9 @@ def obj_result(label="run-a"):
     objs[9:, 0], objs[29:, 0], objs[59:, 0] = 1, 2, 3
     objs[19:, 1] = 1
     path = np.cumsum(np.full((100, 2), 0.5), axis=0)
-    per = M.obj_goal_episodes(objs, path, DT)
+    # Goals spawned 2, 4 and 5 m from the start (episode 1 reached only the first).
+    meters = np.array([[2.0, 4.0, 5.0], [2.0, 4.0, 5.0]])
+    per = M.obj_goal_episodes(objs, path, DT, goal_meters=meters)
     return fake_result(label, "obj-goal", per, M.obj_goal_summary(per), 2)
 
 
@@ -58,7 +60,10 @@ def test_files_hold_every_number_and_missing_stays_missing(tmp_path):
     assert summ[("test", "total_time")]["mean"] == "6" and summ[("test", "total_time")]["n"] == "1"
     assert summ[("metrics", "f1")]["of"] == "2"
     md = (tmp_path / "table.md").read_text()
-    assert "| run-a | 1.5 | 2.0 | 3.0 | 2.0 | 6.0 | 0.20 | 2/1/1 | 2 |" in md
+    # s/m over the spawn distance: episode 0 (1 / 2 + 2 / 4 + 3 / 5) / 3, episode 1 2 / 2;
+    # over the path flown 0.2 in both.
+    spm = ((1 / 2 + 2 / 4 + 3 / 5) / 3 + 1.0) / 2
+    assert f"| run-a | 1.5 | 2.0 | 3.0 | 2.0 | 6.0 | {spm:.2f} | 0.20 | 2/1/1 | 2 |" in md
 
 
 def test_obj_goal_comparison_in_table_4_7_layout(tmp_path):
@@ -70,7 +75,7 @@ def test_obj_goal_comparison_in_table_4_7_layout(tmp_path):
     md = report.comparison_markdown([a, b])
     header = md.splitlines()[2]
     assert header.startswith("| Method | Avg. Time to Goal #1 | Avg. Time to Goal #2 |")
-    assert "| run-b | - | - | - | - | - | - | 0/0/0 | 2 |" in md
+    assert "| run-b | - | - | - | - | - | - | - | 0/0/0 | 2 |" in md
     paths = report.write_comparison([a, b], tmp_path)
     with open(tmp_path / "comparison.csv") as f:
         rows = list(csv.reader(f))
@@ -93,3 +98,25 @@ def test_to_jsonable_missing_values():
         "a": [1.0, None]
     }
     assert report.to_jsonable(np.float32(np.inf)) is None
+
+
+def test_in_depth_table_in_the_thesis_layout():
+    m = {
+        "episode_length_pct": np.array([88.0, 90.0]), "objects_scanned": np.array([2.0, 1.0]),
+        "f1_thesis": np.array([0.3, 0.2]), "f1": np.array([0.1, 0.06]),
+        "leaves_visited": np.array([19.0, 21.0]),
+        "leaves_visited_pct_thesis": np.array([3.8, 4.2]),
+        "visited_volume_thesis": np.array([152.0, 168.0]),
+    }  # fmt: skip
+    res = fake_result("run-c", "in-depth", {}, {}, 2)
+    res["metrics_per_episode"], res["metrics"] = m, M.metrics_summary(m)
+    lines = report.comparison_markdown([res]).splitlines()
+    cols = [c.strip() for c in lines[2].strip("|").split("|")]
+    assert cols[:8] == ["Method", "Episode Length %", "Total Objects Scanned",
+                        "F1-score (thesis fit)", "F1-score (ours)", "Octree Leaf Nodes Visited",
+                        "Octree Leaf Nodes Visited %", "Visited Volume (m^3)"]  # fmt: skip
+    row = [c.strip() for c in lines[4].strip("|").split("|")]
+    # mean ± population SD over the two episodes; metrics the result lacks are "-".
+    assert row[:8] == ["run-c", "89 ± 1", "1.50 ± 0.50", "0.25 ± 0.05", "0.08 ± 0.02",
+                       "20.00 ± 1.00", "4.00 ± 0.20", "160 ± 8"]  # fmt: skip
+    assert row[8] == "-"

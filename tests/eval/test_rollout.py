@@ -143,7 +143,8 @@ def test_goal_bookkeeping_agrees_with_the_env(rolled, reference):
             assert per["time_to_goal"][e, i] == pytest.approx(0.1 * (d - prev_t))
             assert per["path_to_goal"][e, i] == pytest.approx(flown, rel=1e-4, abs=1e-3)
             if flown > 1e-3:
-                assert per["s_per_m"][e, i] == pytest.approx(0.1 * (d - prev_t) / flown, rel=1e-3)
+                spm = 0.1 * (d - prev_t) / flown
+                assert per["s_per_m_path"][e, i] == pytest.approx(spm, rel=1e-3)
             prev_t, prev_p = d, path[d - 1, e]
         assert np.isnan(per["time_to_goal"][e, len(times) :]).all()
         reached += len(times)
@@ -168,6 +169,10 @@ def test_metrics_agree_with_a_recomputation(rolled, reference, env):
     f1 = M.f1_score(m["objects_scanned"], m["objects_present"], m["visited_volume_m3"],
                     float(np.prod(env.info.size)))  # fmt: skip
     np.testing.assert_allclose(m["f1"], f1, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(m["f1_thesis"], M.f1_thesis(m["objects_scanned"],
+                               m["visited_volume_thesis"]), rtol=1e-5, atol=1e-7)  # fmt: skip
+    pct = M.leaves_visited_pct_thesis(m["leaves_visited"], env.info.size, cfg.leaf)
+    np.testing.assert_allclose(m["leaves_visited_pct_thesis"], pct, rtol=1e-5)
 
 
 def test_ended_episodes_stay_frozen(rolled):
