@@ -31,7 +31,15 @@ from flax import struct
 
 from octovox_jax.env import observations as obs_lib
 from octovox_jax.env.agents import AgentConfig, parse_agent
-from octovox_jax.env.config import REWARD_TERMS, EpisodeConfig, RewardParams, reward_params
+from octovox_jax.env.config import (
+    F1_THESIS_OBJECTS,
+    F1_THESIS_VOLUME,
+    REWARD_TERMS,
+    EpisodeConfig,
+    RewardParams,
+    reward_params,
+    thesis_leaf_count,
+)
 from octovox_jax.env.rewards import RewardInputs, reward_terms
 from octovox_jax.env.visibility import bank_scannable
 from octovox_jax.maps import octree as octree_lib
@@ -45,7 +53,8 @@ from octovox_jax.maps.linger import (
 from octovox_jax.physics.config import DroneConfig, steady_speed
 from octovox_jax.physics.drone import Drone, DroneState
 from octovox_jax.scenes.bank import SceneBank, build_bank
-from octovox_jax.scenes.descriptor import list_scenes, load_scene
+from octovox_jax.scenes.descriptor import list_scenes, load_scene, with_respawn
+from octovox_jax.scenes.voxelize import bank_voxel_set, check_voxel_set
 from octovox_jax.semantics import detector as det_lib
 from octovox_jax.semantics import entropy as ent_lib
 from octovox_jax.sensors import grid_sensor as grid_lib
@@ -77,6 +86,13 @@ class EnvConfig:
         compute_fan: cast the grid-sensor fan even for agents that neither see the grid nor use the
             detector (keeps the detection metrics of blind agents; off saves most of a blind
             agent's step time).
+        voxel_set: which voxels of an object count: "unity" (default: the thesis' voxelizer,
+            Unity's VoxelizerDemo, keeps only the ends of each run of the solid along the
+            model's forward axis) or "shell" (every outer-shell voxel); either way only those
+            some reachable pose sees; docs/completion.md.
+        respawn: override of the scene's respawn setting (docs/respawn.md): None keeps the
+            descriptor's (island-small and island-large: on), False builds the bank without
+            reserve slots, True turns it on with the scene's reserve count, an int N with N.
     """
 
     agent: AgentConfig
@@ -93,6 +109,8 @@ class EnvConfig:
     entropy: ent_lib.EntropyConfig = ent_lib.EntropyConfig()
     ground_is_collision: bool = False
     compute_fan: bool = True
+    voxel_set: str = "unity"
+    respawn: bool | int | None = None
 
 
 @struct.dataclass
@@ -132,6 +150,7 @@ class OctovoxState:
     speed_hist: jax.Array  # f32[W] speeds of the last W decisions (ring buffer)
     stack: jax.Array  # f32[S, D] the last S vector observations, newest last
     goal_times: jax.Array  # f32[K] decision at which each slot was completed, -1 if not yet
+    wall_contact: jax.Array  # bool[] the previous decision ended touching a boundary wall
     sums: EpisodeSums
     key: jax.Array  # PRNG key
 
@@ -143,7 +162,15 @@ class OctovoxEnv(Env):
         self.config = config
         agent = config.agent
         if bank is None:
-            bank = build_bank(config.scene, num_layouts=config.num_layouts, seed=config.bank_seed)
+            bank = build_bank(
+                config.scene, num_layouts=config.num_layouts, seed=config.bank_seed,
+                respawn=config.respawn,
+            )  # fmt: skip
+        elif config.respawn is not None and bool(config.respawn) != (bank.info.reserve_objects > 0):
+            raise ValueError(
+                f"respawn={config.respawn!r} disagrees with the given bank's "
+                f"{bank.info.reserve_objects} reserve slots; pass a bank built with it"
+            )
         self.bank = bank
         info = bank.info
         self.info = info
@@ -184,6 +211,11 @@ class OctovoxEnv(Env):
             min_height=drone_cfg.half_height, scanner=self.scanner_cfg, drone=drone_cfg,
             world_pitch=info.pitch,
         )  # fmt: skip
+        # Voxels outside the chosen voxel set are handled like the unreachable ones: pre-scanned,
+        # out of every count and of the voxel channel (docs/completion.md).
+        scannable = scannable & bank_voxel_set(
+            np.asarray(bank.asset_grid), np.asarray(bank.obj_asset), valid, config.voxel_set
+        )
         self.unreachable = jnp.asarray(valid & ~scannable)  # bool[L, K, V]
         self.pre_scanned = jnp.asarray((valid & ~scannable).sum(-1), jnp.int32)  # i32[L, K]
         counts = scannable.sum(-1)
@@ -191,6 +223,12 @@ class OctovoxEnv(Env):
         centre = (vox * valid[..., None]).sum(-2) / np.maximum(valid.sum(-1), 1)[..., None]
         self.obj_centre = jnp.asarray(centre, jnp.float32)
         self.vox_count = jnp.asarray(counts, jnp.int32)
+        # Respawn (docs/respawn.md): the bank's last R slots are reserves, shown one per
+        # completion; a completed object is removed ``respawn_destroy_s`` after its completion.
+        k_slots, n_reserve = info.max_objects, info.reserve_objects
+        self.reserve = jnp.arange(k_slots) >= k_slots - n_reserve  # bool[K]
+        self.respawn_on = n_reserve > 0 and info.mode == "objects"
+        self.destroy_steps = int(round(info.respawn_destroy_s / drone_cfg.decision_dt))
         self.obs_layout = obs_lib.ObsLayout.for_agent(agent)
         self._obs_size = {"state": (config.episode.stack * self.obs_layout.size,)}
         if agent.grid:
@@ -231,7 +269,8 @@ class OctovoxEnv(Env):
         if info.mode == "sequential":
             active = present & (jnp.arange(info.max_objects) == 0)
         else:
-            active = present
+            # Respawn reserves (the last R slots) wait until an object is completed.
+            active = present & ~self.reserve
         k = info.max_objects
         ep = self.config.episode
         return OctovoxState(
@@ -250,6 +289,7 @@ class OctovoxEnv(Env):
             speed_hist=jnp.full((ep.speed_window,), ep.target_speed, jnp.float32),
             stack=jnp.zeros((ep.stack, self.obs_layout.size), jnp.float32),
             goal_times=jnp.full((k,), -1.0, jnp.float32),
+            wall_contact=jnp.zeros((), bool),
             sums=EpisodeSums(
                 reward=jnp.zeros(()),
                 terms=jnp.zeros((len(REWARD_TERMS),)),
@@ -280,19 +320,69 @@ class OctovoxEnv(Env):
         i = jnp.argmin(jnp.where(open_, d, jnp.inf))
         return centres[i], jnp.any(open_)
 
+    def _respawn(self, layout, active, done_objects, newly_done, goal_times, steps) -> jax.Array:
+        """Unity's RespawnOnCollection on the reserve slots (docs/respawn.md).
+
+        Each object completed in this decision activates one unused reserve: the first whose
+        origin is more than ``respawn_min_distance`` (xy) from the completed object's, else the
+        first unused one (Unity also spawns after its tries fail), else none (reserves used up).
+        A completed object is removed ``destroy_steps`` decisions after its completion.
+
+        Args:
+            layout: i32[] the episode's layout.
+            active: bool[K] active slots before this decision's changes.
+            done_objects: bool[K] completed slots (this decision's completions included).
+            newly_done: bool[K] slots completed in this decision.
+            goal_times: f32[K] decision of each slot's completion (-1: not completed).
+            steps: i32[] decisions taken, this one included.
+
+        Returns:
+            bool[K] the new active mask.
+        """
+        k_slots = self.info.max_objects
+        xy = self.bank.obj_pos[layout, :, :2]  # f32[K, 2]
+        present = self.bank.obj_class[layout] >= 0
+        min_d2 = self.info.respawn_min_distance**2
+        slots = jnp.arange(k_slots)
+
+        def one(act, j):
+            unused = self.reserve & present & ~act & ~done_objects
+            far = unused & (jnp.sum(jnp.square(xy - xy[j]), -1) > min_d2)
+            pick = jnp.where(jnp.any(far), jnp.argmax(far), jnp.argmax(unused))
+            on = newly_done[j] & jnp.any(unused)
+            return act | (on & (slots == pick)), None
+
+        # Slot order, one reserve per completion (several can complete in one decision).
+        active, _ = jax.lax.scan(one, active, slots)
+        expired = done_objects & (steps.astype(jnp.float32) - goal_times >= self.destroy_steps)
+        return active & ~expired
+
     def _angles(self, core: OctovoxState):
-        """Walk and look angles (radians) to the nearest unscanned object, and speed towards it."""
+        """Signed horizontal walk and look angles to the nearest unscanned object.
+
+        As Unity's ShortestPathAgentTrain: the direction to the target is projected on the
+        horizontal plane; the look angle is the signed angle from the heading to it, the walk angle
+        from the horizontal velocity (the heading while hovering), positive counter-clockwise
+        (target to the left), in (-pi, pi].
+
+        Returns:
+            (walk f32[] rad, look f32[] rad, distance f32[] m, horizontal speed along the direction
+            to the target f32[] m/s, has-target bool[], delta f32[3] target - position).
+        """
         target, has = self._target(core)
         delta = target - core.drone.pos
-        dist = jnp.linalg.norm(delta) + 1e-6
-        heading = jnp.stack([jnp.cos(core.drone.yaw), jnp.sin(core.drone.yaw), 0.0])
-        vel = core.drone.lin_vel
-        speed = jnp.linalg.norm(vel)
-        look_cos = jnp.dot(heading, delta) / dist
-        walk_cos = jnp.where(speed > 1e-3, jnp.dot(vel, delta) / (dist * (speed + 1e-9)), look_cos)
-        to_target = jnp.dot(vel, delta) / dist / self.top_speed
-        ang = lambda c: jnp.arccos(jnp.clip(c, -1.0, 1.0))
-        return ang(walk_cos), ang(look_cos), walk_cos, look_cos, to_target, has, delta
+        dist = jnp.linalg.norm(delta)
+        d2 = delta[:2]
+        d2_unit = d2 / (jnp.linalg.norm(d2) + 1e-9)
+        heading = jnp.stack([jnp.cos(core.drone.yaw), jnp.sin(core.drone.yaw)])
+        vel = core.drone.lin_vel[:2]
+        moving = jnp.linalg.norm(vel) > 1e-3
+        walk_dir = jnp.where(moving, vel, heading)
+
+        def signed(u):  # angle from u to the target direction, counter-clockwise positive
+            return jnp.arctan2(u[0] * d2[1] - u[1] * d2[0], jnp.dot(u, d2))
+
+        return signed(walk_dir), signed(heading), dist, jnp.dot(vel, d2_unit), has, delta
 
     def _transition(self, core: OctovoxState, action: jax.Array):
         """Physics, scanner, octree, linger, rewards and termination of one decision."""
@@ -303,7 +393,9 @@ class OctovoxEnv(Env):
         action = jnp.clip(jnp.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
         key, k_phys, k_scan = jax.random.split(core.key, 3)
         with jax.named_scope("physics"):
-            drone, contact = self.drone.step(core.drone, action, bank, core.layout, k_phys)
+            drone, contact = self.drone.step(
+                core.drone, action, bank, core.layout, k_phys, active=core.active
+            )
         pos, yaw = drone.pos, drone.yaw
 
         # Scanner: per-object newly scanned voxels (only active objects can be scanned).
@@ -326,6 +418,9 @@ class OctovoxEnv(Env):
             first_open = jnp.min(jnp.where(present & ~done_objects, jnp.arange(info.max_objects),
                                            info.max_objects))  # fmt: skip
             active = present & (jnp.arange(info.max_objects) <= first_open)
+        elif self.respawn_on:
+            active = self._respawn(core.layout, active, done_objects, newly_done, goal_times,
+                                   core.steps + 1)  # fmt: skip
 
         # Coverage octree: 26 Fibonacci rays from the drone.
         with jax.named_scope("octree"):
@@ -345,14 +440,16 @@ class OctovoxEnv(Env):
         if cfg.ground_is_collision:
             solid = solid | contact.hit_ground
         wall = contact.hit_boundary | contact.outside
-        collided = solid | wall
         ends_episode = solid | (wall & (not agent.constrained))
+        if agent.constrained:
+            # Unity's OnCollisionEnter: a wall the drone keeps pressing on is paid once per contact.
+            collided = solid | (wall & ~core.wall_contact)
+        else:
+            collided = solid | wall
 
         speed = jnp.linalg.norm(drone.lin_vel)
         speed_hist = jnp.roll(core.speed_hist, -1).at[-1].set(speed)
-        walk, look, walk_cos, look_cos, to_target, has_target, _ = self._angles(
-            core.replace(drone=drone)
-        )
+        walk, look, target_dist, to_target, has_target, _ = self._angles(core.replace(drone=drone))
         e = ent_lib.class_density(core.buffer)
         s_lin = ent_lib.s_lin(e) if agent.linger_entropy else jnp.ones(())
         x = RewardInputs(
@@ -361,8 +458,9 @@ class OctovoxEnv(Env):
             collided=collided, linger_t=t_n, s_lin=s_lin, class_density=e,
             forward_input=action[0], speed_mean=jnp.mean(speed_hist),
             target_speed=jnp.asarray(cfg.episode.target_speed, jnp.float32),
-            voxels_in_view=core.voxels_in_view, walk_cos=walk_cos, look_cos=look_cos,
-            speed_to_target=to_target, has_target=has_target, detections=core.detections,
+            voxels_in_view=core.voxels_in_view, walk_angle=walk, look_angle=look,
+            target_dist=target_dist, speed_to_target=to_target, has_target=has_target,
+            detections=core.detections,
         )  # fmt: skip
         terms = reward_terms(x, self.reward_params, agent)
         reward = sum(terms.values())
@@ -386,8 +484,8 @@ class OctovoxEnv(Env):
             shannon=s.shannon + ent_lib.shannon_entropy(core.buffer),
             s_lin=s.s_lin + s_lin,
             lingered=s.lingered + (t_n > 0),
-            walk_err=s.walk_err + jnp.where(has_target, walk * deg, 0.0),
-            look_err=s.look_err + jnp.where(has_target, look * deg, 0.0),
+            walk_err=s.walk_err + jnp.where(has_target, jnp.abs(walk) * deg, 0.0),
+            look_err=s.look_err + jnp.where(has_target, jnp.abs(look) * deg, 0.0),
             target_steps=s.target_steps + has_target,
             collisions=s.collisions + collided,
             invalid_actions=s.invalid_actions + invalid,
@@ -395,7 +493,7 @@ class OctovoxEnv(Env):
         core = core.replace(
             drone=drone, steps=steps, active=active, scanned=scanned, done_objects=done_objects,
             octree=octree, linger=linger, speed_hist=speed_hist, goal_times=goal_times,
-            sums=sums, key=key,
+            wall_contact=wall, sums=sums, key=key,
         )  # fmt: skip
         metrics = {f"reward/{t}": v for t, v in terms.items()}
         with jax.named_scope("metrics"):
@@ -403,10 +501,26 @@ class OctovoxEnv(Env):
         return core, reward, done.astype(jnp.float32), trunc.astype(jnp.float32), metrics
 
     def episode_metrics(self, core: OctovoxState) -> dict[str, jax.Array]:
-        """The in-depth metrics of SPEC §9 for the episode so far (f32[] each)."""
+        """The in-depth metrics for the episode so far (f32[] each).
+
+        Two F1 scores (docs/rewards.md):
+            ``f1``: the harmonic mean of objects scanned / objects placed (capped at 1: with
+                respawning objects more than were placed can be completed) and the visited share
+                of the scene's true volume;
+            ``f1_thesis``: ``2 / (3.6 / objects + 724 / visited_volume_thesis)``, 0 when either is
+                0. This is a fit that reproduces the F1 values of the thesis' Table 4.5 within
+                +-0.01 over its rows (0.012 at worst against the two-decimal printed values of
+                its 11 rows), not a formula the thesis states; it makes our numbers comparable
+                with the thesis' tables.
+        ``leaves_visited_pct_thesis`` is leaves visited over the leaf count of the thesis
+        environment of this scene's size (``config.thesis_leaf_count``).
+        """
         present = self.bank.obj_class[core.layout] >= 0
         counts = self.vox_count[core.layout]
-        n_present = jnp.sum(present).astype(jnp.float32)
+        # Objects placed at the start; respawn reserves count once shown (docs/respawn.md).
+        n_present = jnp.sum(present & ~self.reserve).astype(jnp.float32)
+        shown = present & (~self.reserve | core.active | core.done_objects)
+        respawned = jnp.sum(shown & self.reserve).astype(jnp.float32)
         objects = jnp.sum(core.done_objects & present).astype(jnp.float32)
         vox_scanned = (jnp.sum(core.scanned) - jnp.sum(self.pre_scanned[core.layout])).astype(
             jnp.float32
@@ -415,10 +529,18 @@ class OctovoxEnv(Env):
         explorable = float(np.prod(self.info.size))
         steps = jnp.maximum(core.steps, 1).astype(jnp.float32)
         s = core.sums
-        obj_frac = jnp.where(n_present > 0, objects / jnp.maximum(n_present, 1.0), 0.0)
+        obj_frac = jnp.where(n_present > 0, jnp.minimum(objects / jnp.maximum(n_present, 1.0), 1.0),
+                             0.0)  # fmt: skip
         vol_frac = vol_true / explorable
         f1 = jnp.where(obj_frac + vol_frac > 0, 2 * obj_frac * vol_frac /
                        jnp.maximum(obj_frac + vol_frac, 1e-12), 0.0)  # fmt: skip
+        ok = (objects > 0) & (vol_thesis > 0)
+        inv = F1_THESIS_OBJECTS / jnp.where(ok, objects, 1.0) + F1_THESIS_VOLUME / jnp.where(
+            ok, vol_thesis, 1.0
+        )
+        f1_thesis = jnp.where(ok, 2.0 / inv, 0.0)
+        leaves_visited = octree_lib.leaves_visited(core.octree).astype(jnp.float32)
+        thesis_leaves = thesis_leaf_count(self.info.size, self.octree_cfg.leaf)
         tsteps = jnp.maximum(s.target_steps, 1.0)
         out = {
             "return": s.reward,
@@ -427,9 +549,11 @@ class OctovoxEnv(Env):
             "episode_length_pct": 100.0 * core.steps / self.config.episode.max_steps,
             "objects_scanned": objects,
             "objects_present": n_present,
+            "objects_respawned": respawned,
             "voxels_scanned": vox_scanned,
-            "voxels_total": jnp.sum(counts * present).astype(jnp.float32),
-            "leaves_visited": octree_lib.leaves_visited(core.octree).astype(jnp.float32),
+            "voxels_total": jnp.sum(counts * shown).astype(jnp.float32),
+            "leaves_visited": leaves_visited,
+            "leaves_visited_pct_thesis": 100.0 * leaves_visited / thesis_leaves,
             "leaves_known": octree_lib.leaves_known(core.octree).astype(jnp.float32),
             "explored_pct": 100.0 * octree_lib.explored_fraction(core.octree),
             "visited_pct": 100.0 * octree_lib.visited_fraction(core.octree),
@@ -446,6 +570,7 @@ class OctovoxEnv(Env):
             "linger_count": s.lingered,
             "linger_strength": s.s_lin / steps,
             "f1": f1,
+            "f1_thesis": f1_thesis,
             "collisions": s.collisions,
             "invalid_actions": s.invalid_actions,
         }
@@ -546,12 +671,15 @@ def make_config(
         raise ValueError(f"unknown env override(s) {sorted(unknown)}; valid: {valid}")
     if "reward_profile" in env_kw:
         reward_params(env_kw["reward_profile"])  # validates the name
+    if "voxel_set" in env_kw:
+        check_voxel_set(env_kw["voxel_set"])
     episode = dataclasses.replace(env_kw.pop("episode", EpisodeConfig()), **ep_kw)
     if episode.max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {episode.max_steps}")
     if env_kw.get("num_layouts") is not None and int(env_kw["num_layouts"]) < 1:
         raise ValueError(f"num_layouts must be >= 1, got {env_kw['num_layouts']}")
-    load_scene(scene)  # a malformed descriptor fails here with its own message
+    # A malformed descriptor or respawn value fails here with its own message.
+    with_respawn(load_scene(scene), env_kw.get("respawn"))
     return EnvConfig(agent=agent_cfg, scene=scene, episode=episode, **env_kw)
 
 
