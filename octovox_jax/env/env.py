@@ -90,6 +90,9 @@ class EnvConfig:
             Unity's VoxelizerDemo, keeps only the ends of each run of the solid along the
             model's forward axis) or "shell" (every outer-shell voxel); either way only those
             some reachable pose sees; docs/completion.md.
+        grid_sampling: how the grid sensor samples its cells: "projected" (every object voxel
+            with an unoccluded part in a cell registers there) or "centre" (one ray through each
+            cell centre); docs/grid-sensor.md. Ignored when ``grid`` is given.
         respawn: override of the scene's respawn setting (docs/respawn.md): None keeps the
             descriptor's (island-small and island-large: on), False builds the bank without
             reserve slots, True turns it on with the scene's reserve count, an int N with N.
@@ -110,6 +113,7 @@ class EnvConfig:
     ground_is_collision: bool = False
     compute_fan: bool = True
     voxel_set: str = "unity"
+    grid_sampling: str = "projected"
     respawn: bool | int | None = None
 
 
@@ -186,7 +190,7 @@ class OctovoxEnv(Env):
         self.top_speed = steady_speed(d.linear_drag, d.timestep, d.eta1 * d.move_speed)
         self.grid_cfg = config.grid or grid_lib.GridSensorConfig(
             max_range=info.sensor_radius, variant=agent.grid_variant,
-            voxel_channel=agent.voxel_vision, ray=config.ray,
+            voxel_channel=agent.voxel_vision, ray=config.ray, sampling=config.grid_sampling,
         )  # fmt: skip
         lat, lon = self.grid_cfg.cell_angles()
         self.fan_lat = jnp.asarray(np.deg2rad(lat), jnp.float32)

@@ -1,0 +1,160 @@
+"""``python -m octovox_jax.experiments run|status|report``: the reproduction experiments.
+
+    python -m octovox_jax.experiments run explorer-entropy-8 random --max-minutes 9
+    python -m octovox_jax.experiments status
+    python -m octovox_jax.experiments report          # experiments/REPORT.md from the results
+
+``run`` trains and evaluates the named rows (``list`` shows them) in order, skipping rows that
+already have a result file (``--force`` redoes them); see ``experiments.runner``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+from octovox_jax.experiments import rows as rows_lib
+from octovox_jax.experiments import runner
+
+DEFAULT_REPORT = runner.REPO / "experiments" / "REPORT.md"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m octovox_jax.experiments", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="train and evaluate rows")
+    r.add_argument("rows", nargs="+", help="row names (see `list`), or 'all'")
+    r.add_argument("--max-minutes", type=float, default=None,
+                   help="stop cleanly before this many minutes have passed")  # fmt: skip
+    r.add_argument("--force", action="store_true", help="redo rows that have a result")
+    r.add_argument(
+        "--eval-reserve",
+        type=float,
+        default=90.0,
+        help="seconds kept free before --max-minutes per evaluated episode length "
+        "(training is cut off then, and its checkpoint evaluated as partial)",
+    )
+    r.add_argument("--results", type=Path, default=runner.DEFAULT_RESULTS)
+    r.add_argument("--runs", type=Path, default=runner.DEFAULT_RUNS)
+    r.add_argument("--seeds", type=int, default=None, help="override the rows' seed count")
+    r.add_argument("--episodes", type=int, default=None, help="override the rows' episodes")
+    r.add_argument("--total-steps", type=int, default=None,
+                   help="override the rows' budget (for CPU-scale checks)")  # fmt: skip
+    r.add_argument("--num-envs", type=int, default=None, help="override the rows' env count")
+    r.add_argument("--scene", default=None, help="override the rows' scene")
+    r.add_argument("--eval-steps", type=int, nargs="+", default=None,
+                   help="override the rows' evaluation episode lengths (decisions)")  # fmt: skip
+    s = sub.add_parser("status", help="what is done, missing, and the time the rest needs")
+    s.add_argument("--results", type=Path, default=runner.DEFAULT_RESULTS)
+    rp = sub.add_parser("report", help="regenerate REPORT.md from the result files")
+    rp.add_argument("--results", type=Path, default=runner.DEFAULT_RESULTS)
+    rp.add_argument("--out", type=Path, default=DEFAULT_REPORT)
+    sub.add_parser("list", help="the registered rows")
+    return p
+
+
+def _select(names: list[str]) -> list[rows_lib.Row]:
+    if names == ["all"]:
+        return list(rows_lib.ROWS.values())
+    return [rows_lib.get_row(n) for n in names]
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.cmd == "list":
+        for r in rows_lib.ROWS.values():
+            print(f"{r.name:32s} table {r.table:8s} {r.agent} on {r.scene}, {r.seeds} seed(s), "
+                  f"{r.total_steps:,} steps{'  ' + r.note if r.note else ''}")  # fmt: skip
+        return 0
+    if args.cmd == "report":
+        out = runner_report(args.results, args.out)
+        print(f"wrote {out}")
+        return 0
+    if args.cmd == "status":
+        total = 0.0
+        for r in rows_lib.ROWS.values():
+            done = runner.is_done(r, args.results)
+            est = runner.estimate_seconds(r, args.results)
+            if not done and not math.isnan(est):
+                total += est
+            when = (
+                "done"
+                if done
+                else (
+                    "missing, needs ~?"
+                    if math.isnan(est)
+                    else f"missing, needs ~{est / 60:.1f} min"
+                )
+            )
+            print(f"{r.name:32s} {when}")
+        print(f"rest: ~{total / 60:.1f} GPU minutes at the measured rates (rows without a "
+              f"measured rate at their seed count are not counted)")  # fmt: skip
+        return 0
+    try:
+        selected = _select(args.rows)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    positive = (
+        ("--seeds", args.seeds),
+        ("--episodes", args.episodes),
+        ("--total-steps", args.total_steps),
+        ("--num-envs", args.num_envs),
+        ("--max-minutes", args.max_minutes),
+        *(("--eval-steps", v) for v in args.eval_steps or ()),
+    )
+    for name, v in positive:
+        if v is not None and v <= 0:
+            print(f"error: {name} must be positive, got {v}", file=sys.stderr)
+            return 2
+    import dataclasses
+
+    changes = {k: v for k, v in (("seeds", args.seeds), ("episodes", args.episodes),
+                                 ("total_steps", args.total_steps),
+                                 ("num_envs", args.num_envs), ("scene", args.scene),
+                                 ("eval_steps", tuple(args.eval_steps or ()) or None))
+               if v is not None}  # fmt: skip
+    t_start = time.time()
+    deadline = None if args.max_minutes is None else t_start + 60 * args.max_minutes
+    for row in selected:
+        if changes:
+            row = dataclasses.replace(
+                row,
+                **{
+                    k: v
+                    for k, v in changes.items()
+                    if not (k in ("total_steps", "seeds") and row.baseline)
+                },
+            )
+        if runner.is_done(row, args.results) and not args.force:
+            print(f"{row.name}: done (result file exists)")
+            continue
+        if deadline is not None:
+            est = runner.estimate_seconds(row, args.results)
+            left = deadline - time.time()
+            if not math.isnan(est) and est > left:
+                print(f"{row.name}: not started, needs ~{est / 60:.1f} min, {left / 60:.1f} left")
+                continue
+        print(f"{row.name}: running ({row.agent} on {row.scene}, {row.seeds} seed(s), "
+              f"{row.total_steps:,} steps)", flush=True)  # fmt: skip
+        status = runner.run_row(row, args.results, args.runs, deadline, args.force,
+                                log=lambda s: print(s, flush=True),
+                                eval_reserve_s=args.eval_reserve)  # fmt: skip
+        print(f"{row.name}: {status}", flush=True)
+        if status in ("interrupted", "partial"):
+            return 0
+    return 0
+
+
+def runner_report(results: Path, out: Path) -> Path:
+    from octovox_jax.experiments.report import write_report
+
+    return write_report(results, out)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

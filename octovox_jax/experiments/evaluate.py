@@ -1,0 +1,121 @@
+"""Evaluate the seeds of one row together: one compiled rollout for all of them.
+
+Every seed's actor is stacked along a leading axis and applied with ``vmap`` inside one
+``eval.rollout`` program of ``seeds x episodes`` episodes, so a row of three seeds compiles once,
+not three times (compiling dominates a GPU evaluation). Episodes are drawn as ``eval.py`` draws
+them (``split(PRNGKey(seed), E)``, a new layout and spawn each) and act with sampled actions, as
+ML-Agents' inference does.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import octovox_jax
+from octovox_jax.eval import policy as policy_lib
+from octovox_jax.eval.rollout import RolloutConfig, random_policy, run_rollout
+from octovox_jax.rl.networks import Actor
+
+
+def stacked_policy(runs: Sequence[policy_lib.LoadedRun], env, episodes: int):
+    """A batched policy over ``len(runs) * episodes`` episodes: rows ``s * episodes ...`` act with
+    run ``s``'s actor. Returns ``policy(obs, core, key) -> f32[S * E, 4]``."""
+    r0 = runs[0]
+    actor = Actor(r0.network, env.action_size)
+    params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[r.actor_params for r in runs])
+    n = len(runs)
+    clip = r0.action_clip
+    keys = tuple(env.observation_size)
+
+    def act(obs: dict, core, key: jax.Array) -> jax.Array:
+        del core
+        o = {k: obs[k].reshape(n, episodes, *obs[k].shape[1:]) for k in keys}
+        mean, log_std = jax.vmap(lambda p, x: actor.apply({"params": p}, x))(params, o)
+        if log_std.ndim < mean.ndim:  # a state-independent log std: [S, A] -> [S, 1, A]
+            log_std = log_std[:, None]
+        a = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
+        return (jnp.clip(a, -clip, clip) / clip).reshape(n * episodes, -1)
+
+    return act
+
+
+def evaluate_row(
+    run_dirs: Sequence[str | Path] | None,
+    *,
+    agent: str,
+    scene: str,
+    episodes: int,
+    max_steps: int,
+    overrides: dict[str, Any] | None = None,
+    seed: int = 0,
+    chunk: int = 500,
+    baseline: str | None = None,
+) -> dict[str, Any]:
+    """In-depth metrics of every seed of a row (or of a baseline).
+
+    Args:
+        run_dirs: the seeds' run directories (None for a baseline).
+        agent: the agent the env is built for (a run's own agent is checked against it).
+        scene: evaluation scene.
+        episodes: episodes per seed.
+        max_steps: decisions per episode.
+        overrides: env overrides (the row's; the episode length is set here).
+        seed: evaluation seed.
+        chunk: decisions per compiled scan call.
+        baseline: "random" to evaluate uniform random actions instead of runs.
+
+    Returns:
+        ``{"per_seed": [{metric: mean}], "per_episode": {metric: f[S][E]}, "seconds",
+        "decisions_per_second", "device"}``.
+    """
+    ov = dict(overrides or {})
+    ov["max_steps"] = int(max_steps)
+    if baseline is None:
+        if not run_dirs:
+            raise ValueError("evaluate_row needs run directories or a baseline")
+        runs = [policy_lib.load_run(d) for d in run_dirs]
+        for r in runs:
+            if r.agent != runs[0].agent:
+                raise ValueError(f"runs of one row must share their agent: {r.agent} != {agent}")
+        env = octovox_jax.make(runs[0].agent, scene=scene, **{**policy_lib.test_overrides(runs[0]),
+                                                               **ov})  # fmt: skip
+        for r in runs:
+            policy_lib.check_compatible(r, env, f"in-depth ({scene})")
+        n_seeds = len(runs)
+        policy = stacked_policy(runs, env, episodes)
+        steps = [r.step for r in runs]
+    elif baseline == "random":
+        env = octovox_jax.make(agent, scene=scene, **ov)
+        n_seeds = 1
+        policy = random_policy(env.action_size)
+        steps = [0]
+    else:
+        raise ValueError(f"unknown baseline {baseline!r}; valid: random")
+    cfg = RolloutConfig(num_episodes=n_seeds * episodes, seed=seed, chunk=min(chunk, max_steps))
+    t0 = time.perf_counter()
+    roll = run_rollout(env, policy, cfg, max_steps=max_steps)
+    per_ep = {k: np.asarray(v, np.float64).reshape(n_seeds, episodes) for k, v in
+              roll.metrics.items()}  # fmt: skip
+    return {
+        "per_seed": [{k: float(v[s].mean()) for k, v in per_ep.items()} for s in range(n_seeds)],
+        "per_seed_sd": [{k: float(v[s].std()) for k, v in per_ep.items()} for s in range(n_seeds)],
+        "per_episode": {k: v.round(4).tolist() for k, v in per_ep.items() if k in EPISODE_KEYS},
+        "checkpoint_steps": steps,
+        "episodes": episodes,
+        "max_steps": int(max_steps),
+        "seconds": time.perf_counter() - t0,
+        "compile_seconds": roll.compile_seconds,
+        "decisions_per_second": roll.rate,
+        "device": str(jax.devices()[0]),
+    }
+
+
+# Metrics kept per episode in the result files (the rest only as per-seed means and SDs).
+EPISODE_KEYS = ("objects_scanned", "voxels_scanned", "leaves_visited", "episode_length_pct")

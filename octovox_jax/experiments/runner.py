@@ -1,0 +1,323 @@
+"""Train and evaluate experiment rows, one result file per row, resumable at row granularity.
+
+For a row (``rows.Row``) the runner
+
+1. trains its seeds together with ``train.py --num-seeds`` into ``<runs>/<row>/`` (resuming a
+   row whose training was cut off: its checkpoints are there), streaming the trainer's console;
+2. evaluates every seed's final policy over ``row.episodes`` episodes at each of
+   ``row.eval_steps`` episode lengths (``experiments.evaluate``: one compile for all seeds);
+3. writes ``<results>/<row>.json``: the row, the exact commands, the device, each seed's training
+   timing and learning curve (from ``metrics.jsonl``), each seed's evaluation means and SDs, the
+   per-episode numbers of the main metrics, and the mean with its 95 % interval over seeds of
+   every metric, beside the thesis' published numbers.
+
+A row with a result file is done and never trained again unless ``force``. ``max_minutes`` stops
+the runner cleanly: a row is not started when the time left is shorter than its estimate (from
+the steps/s measured on this device by earlier rows), and a training still running at the deadline
+gets SIGINT, which checkpoints its last update (the next ``run`` resumes it).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from octovox_jax.experiments import stats
+from octovox_jax.experiments.rows import Row
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_RESULTS = REPO / "experiments" / "results"
+DEFAULT_RUNS = Path("runs") / "experiments"
+# Learning-curve metrics kept from metrics.jsonl (at most CURVE_POINTS rows, evenly spaced).
+CURVE_KEYS = (
+    "episode/return", "episode/objects_scanned", "episode/voxels_scanned",
+    "episode/leaves_visited", "episode/collisions", "episode/length",
+)  # fmt: skip
+CURVE_POINTS = 60
+# Seconds a row costs beyond its training steps (env build, compiles, evaluation), before any
+# row has measured its own.
+DEFAULT_OVERHEAD_S = 240.0
+
+
+def result_path(row: Row, results_dir: Path) -> Path:
+    return Path(results_dir) / f"{row.name}.json"
+
+
+def is_done(row: Row, results_dir: Path) -> bool:
+    """The row has a complete (not partial) result file."""
+    p = result_path(row, results_dir)
+    if not p.is_file():
+        return False
+    try:
+        return not json.loads(p.read_text()).get("partial", False)
+    except json.JSONDecodeError:
+        return False
+
+
+def device_name() -> str:
+    """The accelerator (or CPU) the runner's JAX sees, in words."""
+    import jax
+
+    d = jax.devices()[0]
+    if d.platform == "cpu":
+        return f"cpu ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+    return f"{d.platform}: {d.device_kind}"
+
+
+def train_command(row: Row, run_dir: Path, resume: bool) -> list[str]:
+    """The ``train.py`` command line of a row."""
+    cmd = [
+        sys.executable, str(REPO / "train.py"), "--agent", row.agent, "--scene", row.scene,
+        "--num-envs", str(row.num_envs), "--total-steps", str(row.total_steps),
+        "--seed", "0", "--num-seeds", str(row.seeds), "--out", str(run_dir),
+        "--no-tensorboard", *row.train_args,
+    ]  # fmt: skip
+    for k, v in row.env_overrides:
+        cmd += ["--env-override", f"{k}={json.dumps(v)}"]
+    if resume:
+        cmd.append("--resume")
+    return cmd
+
+
+def seed_dirs(row: Row, run_dir: Path) -> list[Path]:
+    return [run_dir] if row.seeds == 1 else [run_dir / f"seed-{s}" for s in range(row.seeds)]
+
+
+def _has_checkpoint(d: Path) -> bool:
+    return any((d / "checkpoints").glob("ckpt-*")) if (d / "checkpoints").is_dir() else False
+
+
+def _progress(d: Path) -> dict:
+    p = d / "progress.json"
+    try:
+        return json.loads(p.read_text()) if p.is_file() else {}
+    except json.JSONDecodeError:
+        return {}
+
+
+def _curve(d: Path) -> list[dict]:
+    """Evenly spaced rows of ``metrics.jsonl`` with the curve metrics (None where missing)."""
+    p = d / "metrics.jsonl"
+    if not p.is_file():
+        return []
+    recs = []
+    for line in p.read_text().splitlines():
+        try:
+            recs.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue  # a torn last line of a killed run
+    if not recs:
+        return []
+    idx = np.unique(np.linspace(0, len(recs) - 1, min(CURVE_POINTS, len(recs))).astype(int))
+    out = []
+    for i in idx:
+        r = recs[i]
+        out.append({"env_steps": r.get("env_steps"), **{k: r.get(k) for k in CURVE_KEYS}})
+    return out
+
+
+def _last_mean(d: Path, key: str, last: int = 10) -> float | None:
+    """Mean of ``key`` over the last ``last`` updates that logged it."""
+    p = d / "metrics.jsonl"
+    if not p.is_file():
+        return None
+    vals = []
+    for line in p.read_text().splitlines():
+        try:
+            v = json.loads(line).get(key)
+        except json.JSONDecodeError:
+            continue
+        if v is not None:
+            vals.append(float(v))
+    return float(np.mean(vals[-last:])) if vals else None
+
+
+def train_row(row: Row, run_dir: Path, deadline: float | None, log=print) -> str:
+    """Train (or resume) a row's seeds. Returns "finished" or "interrupted"."""
+    dirs = seed_dirs(row, run_dir)
+    if all(_progress(d).get("status") == "finished" for d in dirs):
+        return "finished"
+    resume = all(_has_checkpoint(d) for d in dirs)
+    cmd = train_command(row, run_dir, resume)
+    log("$ " + shlex.join(cmd))
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env)  # fmt: skip
+    interrupted = False
+
+    def pump() -> None:  # the trainer's console, line by line, while the main thread keeps time
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            log(f"  [{row.name}] {line.rstrip()}")
+
+    reader = threading.Thread(target=pump, daemon=True)
+    reader.start()
+    while proc.poll() is None:
+        if deadline is not None and time.time() > deadline and not interrupted:
+            log(f"  [{row.name}] deadline reached: interrupting (the trainer checkpoints)")
+            proc.send_signal(signal.SIGINT)
+            interrupted = True
+        time.sleep(0.5)
+    reader.join(timeout=10)
+    if proc.returncode == 130 or interrupted:
+        return "interrupted"
+    if proc.returncode != 0:
+        raise RuntimeError(f"training of row {row.name} failed with exit status {proc.returncode}")
+    return "finished"
+
+
+def summarize_row(row: Row, evals: dict[str, dict], train: list[dict]) -> dict[str, Any]:
+    """Mean and 95 % interval over seeds of every evaluated metric, per episode length."""
+    out: dict[str, Any] = {}
+    for steps, ev in evals.items():
+        keys = sorted(ev["per_seed"][0])
+        out[steps] = {k: stats.mean_ci([s[k] for s in ev["per_seed"]]) for k in keys}
+        # The thesis' SD column is over episodes; ours: the mean over seeds of each seed's SD.
+        sds = [s["objects_scanned"] for s in ev["per_seed_sd"]]
+        out[steps]["objects_scanned_sd"] = stats.mean_ci(sds)
+    rates = [t["steps_per_s"] for t in train if t.get("steps_per_s")]
+    out["train_steps_per_s"] = stats.mean_ci(rates) if rates else None
+    return out
+
+
+def run_row(
+    row: Row,
+    results_dir: Path = DEFAULT_RESULTS,
+    runs_dir: Path = DEFAULT_RUNS,
+    deadline: float | None = None,
+    force: bool = False,
+    log=print,
+    eval_reserve_s: float = 0.0,
+) -> str:
+    """Train, evaluate and record one row.
+
+    With a ``deadline``, training is interrupted ``eval_reserve_s`` seconds per evaluated episode
+    length before it; the checkpoint it then writes is evaluated and recorded as a *partial*
+    result (``"partial": true`` and the env steps reached), which ``run`` redoes next time.
+
+    Returns:
+        "done", "partial", "skipped" or "interrupted" (no checkpoint to evaluate).
+    """
+    from octovox_jax.experiments.evaluate import evaluate_row
+
+    out = result_path(row, results_dir)
+    if is_done(row, results_dir) and not force:
+        return "skipped"
+    run_dir = Path(runs_dir) / row.name
+    t0 = time.time()
+    cmds = []
+    train: list[dict] = []
+    partial = False
+    if row.baseline is None:
+        train_deadline = None
+        if deadline is not None:
+            train_deadline = deadline - eval_reserve_s * len(row.eval_steps)
+        status = train_row(row, run_dir, train_deadline, log)
+        shown = ["python", "train.py", *train_command(row, run_dir, resume=False)[2:]]
+        cmds.append(shlex.join(shown))
+        if status != "finished":
+            if not all(_has_checkpoint(d) for d in seed_dirs(row, run_dir)):
+                return "interrupted"
+            partial = True
+        for s, d in enumerate(seed_dirs(row, run_dir)):
+            p = _progress(d)
+            train.append({
+                "seed": s, "env_steps": p.get("env_steps"), "steps_per_s": p.get("steps_per_s"),
+                "compile_s": p.get("compile_s"), "train_s": p.get("train_s"),
+                "init_s": p.get("init_s"), "peak_rss_gb": p.get("peak_rss_gb"),
+                "final_objects_scanned": _last_mean(d, "episode/objects_scanned"),
+                "final_return": _last_mean(d, "episode/return"),
+                "curve": _curve(d),
+            })  # fmt: skip
+    evals = {}
+    for steps in row.eval_steps:
+        log(f"  [{row.name}] evaluating {row.seeds} seed(s) x {row.episodes} episodes of "
+            f"{steps} decisions")  # fmt: skip
+        evals[str(steps)] = evaluate_row(
+            None if row.baseline else seed_dirs(row, run_dir), agent=row.agent, scene=row.scene,
+            episodes=row.episodes, max_steps=steps, overrides=dict(row.env_overrides),
+            baseline=row.baseline,
+        )  # fmt: skip
+        ev = evals[str(steps)]
+        objs = [s["objects_scanned"] for s in ev["per_seed"]]
+        log(f"  [{row.name}] {steps} decisions: objects scanned per seed "
+            + ", ".join(f"{o:.2f}" for o in objs) + f" ({ev['seconds']:.0f} s)")  # fmt: skip
+    cmds.append(
+        f"python -m octovox_jax.experiments run {row.name}  # evaluation: {row.episodes} "
+        f"episodes per seed at {', '.join(map(str, row.eval_steps))} decisions"
+    )
+    record = {
+        "row": row.name,
+        "agent": row.agent,
+        "table": row.table,
+        "scene": row.scene,
+        "total_steps": row.total_steps,
+        "seeds": row.seeds,
+        "num_envs": row.num_envs,
+        "baseline": row.baseline,
+        "train_args": list(row.train_args),
+        "env_overrides": dict(row.env_overrides),
+        "ablation_of": row.ablation_of,
+        "note": row.note,
+        "partial": partial,
+        "thesis": row.thesis_numbers,
+        "commands": cmds,
+        "device": device_name(),
+        "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+        "row_seconds": time.time() - t0,
+        "train": train,
+        "eval": evals,
+        "summary": summarize_row(row, evals, train),
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(record, indent=1, allow_nan=False, default=_json_default))
+    os.replace(tmp, out)
+    log(f"  [{row.name}] wrote {out}" + (" (partial: training was cut off)" if partial else ""))
+    return "partial" if partial else "done"
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON serializable: {type(x)}")
+
+
+def estimate_seconds(row: Row, results_dir: Path) -> float:
+    """GPU seconds a row needs, from the training rates earlier results measured on this kind of
+    device (the slowest one seen at the same seed count), plus overhead."""
+    rates, overheads = [], []
+    for p in Path(results_dir).glob("*.json"):
+        try:
+            r = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if r.get("seeds") != row.seeds or not r.get("train"):
+            continue
+        s = r["summary"].get("train_steps_per_s") or {}
+        if s.get("mean"):
+            rates.append(s["mean"])
+            train_s = row_train_seconds(r)
+            overheads.append(max(0.0, r.get("row_seconds", 0.0) - train_s))
+    if row.baseline is not None:
+        return 120.0
+    if not rates:
+        return float("nan")
+    overhead = float(np.median(overheads)) if overheads else DEFAULT_OVERHEAD_S
+    # steps_per_s counts the env steps of all seeds together (train.py's rate).
+    return row.total_steps * row.seeds / min(rates) + overhead
+
+
+def row_train_seconds(r: dict) -> float:
+    return max((t.get("train_s") or 0.0) for t in r["train"]) if r.get("train") else 0.0
