@@ -72,7 +72,8 @@ def test_random_row_end_to_end(tmp_path, capsys):
             "--runs", str(tmp_path / "runs")]  # fmt: skip
     # A short episode keeps this test cheap: the row evaluates at 1000 decisions by default.
     row = rows.ROWS["random"]
-    rows.ROWS["random"] = type(row)(**{**row.__dict__, "eval_steps": (40,)})
+    small = {"eval_steps": (40,), "env_overrides": (("num_layouts", 4),)}
+    rows.ROWS["random"] = type(row)(**{**row.__dict__, **small})
     try:
         assert main(argv) == 0
         r = json.loads((res / "random.json").read_text())

@@ -33,7 +33,9 @@ from octovox_jax.rl.storage import quantize_obs
 
 AGENT = "voxel++100"
 SCENE = "island-small"
-ENV_OVERRIDES = dict(num_layouts=8, max_steps=200)
+# Respawn off: this tests PPO, and 200-decision episodes rarely complete an object; the 12 reserve
+# slots island-small has for respawn would double the per-object ray and projection work.
+ENV_OVERRIDES = dict(num_layouts=8, max_steps=200, respawn=False)
 NUM_ENVS = 32
 ROLLOUT = 32
 NUM_UPDATES = 32
