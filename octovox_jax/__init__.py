@@ -1,6 +1,6 @@
 """octovox_jax: a vectorized JAX simulator and trainer for active-vision exploration drones.
 
-Public API (SPEC §10)::
+Public API::
 
     import octovox_jax as ov
     ov.list_agents(); ov.list_scenes()

@@ -1,4 +1,4 @@
-"""The octovox benchmark suite behind ``python benchmarks/run.py`` (issue 6).
+"""The octovox benchmark suite behind ``python benchmarks/run.py``.
 
 Modules:
     timing     compile-apart timing, median and spread of repeated runs, memory snapshots.

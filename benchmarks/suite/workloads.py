@@ -1,6 +1,6 @@
 """The measured workloads: env stepping, each subsystem alone, the physics ceiling, PPO, Brax PPO.
 
-Units. One env step is one decision (0.1 s simulated, 5 physics substeps, SPEC §1); rates are env
+Units. One env step is one decision (0.1 s simulated, 5 physics substeps); rates are env
 steps (decisions) per second summed over the batch, as ML-Agents and Brax count them. Training
 rates count the env steps that went into the update (T x B samples) per second of the whole
 rollout-GAE-update cycle.

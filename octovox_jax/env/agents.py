@@ -1,4 +1,4 @@
-"""The agent registry: every thesis run name resolves to an ``AgentConfig`` (SPEC §7).
+"""The agent registry: every thesis run name resolves to an ``AgentConfig``.
 
 A run name is ``[prefix.]base[-modifier...]``, e.g. ``explorer-entropy-8`` (the proposed method),
 ``pathak-16-constrained-nospeed`` or ``ev_bigscanner.explorer-16``. The base fixes what the agent
@@ -9,7 +9,7 @@ things on or off. ``parse_agent`` also accepts the spellings the thesis' result 
 case, and modifiers may come in any order; ``AgentConfig.name`` is the canonical spelling, so two
 spellings of the same run give equal configs.
 
-Every agent observes its own state (SPEC §5, 16 values). Every agent has the collision penalty,
+Every agent observes its own state (16 values). Every agent has the collision penalty,
 the time penalty and the moving-forward bonus (the Unity configuration's
 ``m_TrainMovingForward: 1``, thesis A.6.3). The reward *constants* (and the choice of the ``thesis``
 or ``unity`` reward profile) belong to the env (``env.config``), not to the name. Leaf size is 4 m
@@ -158,7 +158,7 @@ GRID_VARIANTS = ("panoramic", "smallcam")
 SCANNER_VARIANTS = ("sphere", "bigscanner")
 TRAINERS = ("ppo", "sac")
 
-# Vector observation parts in the order the env concatenates them (SPEC §5); "own" is always on.
+# Vector observation parts in the order the env concatenates them; "own" is always on.
 OBS_PARTS = ("own", "octree", "linger", "pigeon", "oracle", "detector", "curiosity", "entropy")
 
 # Reward terms, by env.config's names; "collision", "time" and "forward" apply to every agent with
@@ -419,7 +419,7 @@ _LEAF_MODIFIERS = tuple(f"-{n}" for n in LEAF_SIZES)
 
 
 def list_agents() -> list[str]:
-    """The registered base agent names (SPEC §7), in registry order."""
+    """The registered base agent names, in registry order."""
     return list(BASES)
 
 

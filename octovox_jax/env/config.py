@@ -1,6 +1,6 @@
 """Environment configuration: static shape-setting config and traced reward parameters.
 
-Two reward profiles ship (SPEC §6): ``thesis`` (the default, the thesis text's constants) and
+Two reward profiles ship: ``thesis`` (the default, the thesis text's constants) and
 ``unity`` (the constants of the thesis' Unity code). ``RewardParams`` is a pytree, so reward scales
 can be vmapped or randomized without recompiling; ``EnvConfig`` is frozen and hashable because it
 sets array shapes.
@@ -70,7 +70,7 @@ class RewardParams:
 
 
 def reward_params(profile: str = "thesis") -> RewardParams:
-    """The constants of a reward profile (SPEC §6 table).
+    """The constants of a reward profile.
 
     Args:
         profile: "thesis" (the thesis text, default) or "unity" (the Unity code's constants).
@@ -109,7 +109,7 @@ def reward_params(profile: str = "thesis") -> RewardParams:
 
 @dataclasses.dataclass(frozen=True)
 class EpisodeConfig:
-    """Episode structure (SPEC §1). One env step = one decision = 5 physics steps = 0.1 s."""
+    """Episode structure. One env step = one decision = 5 physics steps = 0.1 s."""
 
     max_steps: int = 1000  # training episodes: 1000 decisions (100 s); DARPA tests use 8000
     stack: int = 10  # vector observations stacked over the last `stack` decisions

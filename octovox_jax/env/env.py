@@ -1,4 +1,4 @@
-"""The octovox environment: one unbatched Brax-API env per (agent, scene) (SPEC §5-§7, §10).
+"""The octovox environment: one unbatched Brax-API env per (agent, scene).
 
 One ``step`` is one decision (0.1 s): 5 MJX physics substeps with collision checks against the
 occupancy grid, then perception (scanner, coverage octree, linger, grid-sensor ray fan, simulated

@@ -1,4 +1,4 @@
-"""The vector observation (SPEC §5): its parts, their sizes and how each is computed.
+"""The vector observation: its parts, their sizes and how each is computed.
 
 The vector part is one flat f32[D] per decision, the concatenation of the agent's parts in
 ``OBS_PARTS`` order; the env stacks the last 10 of them (ML-Agents NumStackedVectorObservations 10).

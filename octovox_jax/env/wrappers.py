@@ -1,4 +1,4 @@
-"""Wrappers: batching over envs and an auto-reset that draws a new layout (SPEC §10, issue 4).
+"""Wrappers: batching over envs and an auto-reset that draws a new layout.
 
 Brax's own ``AutoResetWrapper`` replays the cached first state of each env, which would show an
 agent the same layout forever; ours draws a fresh layout and spawn pose from the scene bank at every

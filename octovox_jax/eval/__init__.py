@@ -1,5 +1,5 @@
 """Evaluation: the jitted evaluation rollout, DARPA obj-goal / env-goal bookkeeping, in-depth
-metrics, reports (JSON, CSV, markdown in the thesis' table layout), plots and videos (SPEC §9).
+metrics, reports (JSON, CSV, markdown in the thesis' table layout), plots and videos.
 
 ``rollout`` runs the episodes (``lax.scan`` over decisions, ``vmap`` over episodes); ``metrics``
 does the host-side bookkeeping on the logged trajectories; ``policy`` loads trained runs; ``darpa``

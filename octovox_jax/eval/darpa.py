@@ -1,4 +1,4 @@
-"""The evaluation framework (thesis §3.8.1, §4.2, SPEC §9): DARPA obj-goal, env-goal, in-depth.
+"""The evaluation framework (thesis §3.8.1, §4.2): DARPA obj-goal, env-goal, in-depth.
 
 Tests:
     ``obj-goal``  the ``darpa-obj`` scene (sequential: one object at a time 30-50 m from the spawn,
@@ -6,7 +6,7 @@ Tests:
                   time, seconds per metre between goals.
     ``env-goal``  the ``darpa-env`` scene (no objects); time to 10 %, ..., 100 % coverage of the
                   lower half of the volume; an episode ends at full coverage, as the thesis' test.
-    ``None``      the in-depth metrics of SPEC §9 (with the F1 score) on a scene of choice (a run's
+    ``None``      the in-depth metrics (with the F1 score) on a scene of choice (a run's
                   own training scene by default).
 DARPA episodes are 8000 decisions (800 simulated seconds, the thesis' 40,000 timesteps).
 Coverage is the env's own octree, whose leaf edge is the agent's (4, 8 or 16 m, as each Unity
@@ -43,7 +43,7 @@ from octovox_jax.eval.rollout import (
 )
 
 TESTS = {"obj-goal": "darpa-obj", "env-goal": "darpa-env"}
-DARPA_MAX_STEPS = 8000  # decisions per DARPA test episode (SPEC §1)
+DARPA_MAX_STEPS = 8000  # decisions per DARPA test episode
 BASELINES = ("random", "scripted")
 SCRIPTED_SETUP_AGENT = "explorer-entropy-8"  # the scripted baseline's observation/reward setup
 

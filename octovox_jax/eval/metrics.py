@@ -1,4 +1,4 @@
-"""Evaluation bookkeeping on logged per-decision trajectories (host-only NumPy, SPEC §9).
+"""Evaluation bookkeeping on logged per-decision trajectories (host-only NumPy).
 
 Everything here reads the compact per-decision log of ``rollout.run_rollout`` (or a synthetic one in
 the tests) and never touches the env, so it can be checked against hand-computed answers.
@@ -6,7 +6,7 @@ the tests) and never touches the env, so it can be checked against hand-computed
 Conventions:
     * Log row ``t`` (0-based) holds the values *after* decision ``t + 1``; decision 0 is the reset,
       before anything was flown or scanned. A quantity "reached at decision d" was first true in row
-      ``d - 1``. Simulated time is ``d * dt`` with ``dt`` = 0.1 s per decision (SPEC §1).
+      ``d - 1``. Simulated time is ``d * dt`` with ``dt`` = 0.1 s per decision.
     * Path length is the sum of the distances between the drone's positions at consecutive
       decisions (metres), cumulative per episode.
     * A goal or coverage level that was never reached is *missing*: ``-1`` as a decision index,

@@ -263,7 +263,7 @@ def write_result(result: dict, out_dir: str | Path, plots: bool = True) -> list[
     ]
     if result["summary"]:
         parts += ["\n## Every number of the test\n", test_markdown(result)]
-    parts += ["\n## In-depth metrics (SPEC §9)\n", metrics_markdown(result)]
+    parts += ["\n## In-depth metrics\n", metrics_markdown(result)]
     p.write_text("\n".join(parts))
     written.append(p)
 

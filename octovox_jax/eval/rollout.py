@@ -5,7 +5,7 @@ evaluation) and runs until its first ``done`` or ``max_steps``; after that its s
 (the env keeps stepping in lockstep, but the result is discarded), so every per-decision log holds
 the episode's final value from its end on. There is no auto-reset: an evaluation episode is a test.
 
-What is recorded per decision is compact (SPEC §9 needs no more): five scalars per episode
+What is recorded per decision is compact (all the in-depth metrics need): five scalars per episode
 (``StepLog``: alive, objects completed, lower-half coverage, cumulative path length, reward) plus
 the full pose of one episode (``trace``) for the top-down map and the video. The scan runs in chunks
 of ``chunk`` decisions, one compiled function for all of them; between chunks the host shows the

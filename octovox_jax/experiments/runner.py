@@ -106,8 +106,8 @@ def _progress(d: Path) -> dict:
         return {}
 
 
-def _curve(d: Path) -> list[dict]:
-    """Evenly spaced rows of ``metrics.jsonl`` with the curve metrics (None where missing)."""
+def _records(d: Path) -> list[dict]:
+    """The rows of a run's ``metrics.jsonl`` (a torn last line of a killed run is skipped)."""
     p = d / "metrics.jsonl"
     if not p.is_file():
         return []
@@ -116,30 +116,24 @@ def _curve(d: Path) -> list[dict]:
         try:
             recs.append(json.loads(line))
         except json.JSONDecodeError:
-            continue  # a torn last line of a killed run
+            continue
+    return recs
+
+
+def _curve(recs: list[dict]) -> list[dict]:
+    """Evenly spaced records with the curve metrics (None where missing)."""
     if not recs:
         return []
     idx = np.unique(np.linspace(0, len(recs) - 1, min(CURVE_POINTS, len(recs))).astype(int))
-    out = []
-    for i in idx:
-        r = recs[i]
-        out.append({"env_steps": r.get("env_steps"), **{k: r.get(k) for k in CURVE_KEYS}})
-    return out
+    return [
+        {"env_steps": recs[i].get("env_steps"), **{k: recs[i].get(k) for k in CURVE_KEYS}}
+        for i in idx
+    ]
 
 
-def _last_mean(d: Path, key: str, last: int = 10) -> float | None:
-    """Mean of ``key`` over the last ``last`` updates that logged it."""
-    p = d / "metrics.jsonl"
-    if not p.is_file():
-        return None
-    vals = []
-    for line in p.read_text().splitlines():
-        try:
-            v = json.loads(line).get(key)
-        except json.JSONDecodeError:
-            continue
-        if v is not None:
-            vals.append(float(v))
+def _last_mean(recs: list[dict], key: str, last: int = 10) -> float | None:
+    """Mean of ``key`` over the last ``last`` records that logged it."""
+    vals = [float(r[key]) for r in recs if r.get(key) is not None]
     return float(np.mean(vals[-last:])) if vals else None
 
 
@@ -232,13 +226,14 @@ def run_row(
             partial = True
         for s, d in enumerate(seed_dirs(row, run_dir)):
             p = _progress(d)
+            recs = _records(d)
             train.append({
                 "seed": s, "env_steps": p.get("env_steps"), "steps_per_s": p.get("steps_per_s"),
                 "compile_s": p.get("compile_s"), "train_s": p.get("train_s"),
                 "init_s": p.get("init_s"), "peak_rss_gb": p.get("peak_rss_gb"),
-                "final_objects_scanned": _last_mean(d, "episode/objects_scanned"),
-                "final_return": _last_mean(d, "episode/return"),
-                "curve": _curve(d),
+                "final_objects_scanned": _last_mean(recs, "episode/objects_scanned"),
+                "final_return": _last_mean(recs, "episode/return"),
+                "curve": _curve(recs),
             })  # fmt: skip
     evals = {}
     for steps in row.eval_steps:

@@ -1,4 +1,4 @@
-"""Linger (thesis §3.5.3, eq. 3.7; SPEC §4): how long the drone has stayed in one octree leaf.
+"""Linger (thesis §3.5.3, eq. 3.7): how long the drone has stayed in one octree leaf.
 
 Follows mbaske's ``DroneAgent.IsNewGridPosition`` (github.com/mbaske/ml-explorer-drone,
 ``UnityEnv/Assets/Drone/Scripts/DroneAgent.cs``): an integer ``lingerCount`` goes up by one per

@@ -1,4 +1,4 @@
-"""The dense coverage octree (thesis §3.3.3, SPEC §4).
+"""The dense coverage octree (thesis §3.3.3).
 
 The thesis took its octree from mbaske's Explorer Drone (github.com/mbaske/ml-explorer-drone,
 ``UnityEnv/Assets/Drone/Scripts/{Octree,OctreeNode,DroneData,DroneAgent}.cs``), a pointer octree
@@ -475,7 +475,7 @@ def lower_half_coverage(state: OctreeState, cfg: OctreeConfig, visited: bool = F
 
     Each leaf weighs the volume it shares with the lower half (a leaf straddling z = sz / 2 counts
     partly), so the result is the covered fraction of that volume at leaf resolution. DARPA
-    env-goal scores this (SPEC §9).
+    env-goal scores this.
 
     Args:
         state: the env's octree.

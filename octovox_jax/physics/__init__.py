@@ -1,4 +1,4 @@
-"""The MJX drone (SPEC §3): MJCF model, Unity-equivalent actuation, grid collisions.
+"""The MJX drone: MJCF model, Unity-equivalent actuation, grid collisions.
 
 ``Drone(DroneConfig(), scene_size)`` builds the MuJoCo/MJX models once; ``drone.reset`` and
 ``drone.step`` are pure, jit-safe functions of one env (vmap them over envs).

@@ -1,7 +1,7 @@
 """Drone collisions against the scene bank's occupancy grid (jit-safe, vmappable, static shapes).
 
 Obstacles and objects of interest are not MuJoCo geoms (every MJX contact pair costs solver work
-in every env, SPEC §3); instead, every physics step, the drone's upright capsule is tested against
+in every env); instead, every physics step, the drone's upright capsule is tested against
 the world cells it could touch.
 
 Exact capsule-cell test. The capsule is upright: the segment from c - (0, 0, h) to c + (0, 0, h),

@@ -6,7 +6,7 @@ shapes) and the defaults of the traced parameters. ``DroneParams`` holds the dyn
 may be traced, vmapped or randomized (drags, gains, speeds, noise level); ``DroneConfig.params()``
 gives the defaults.
 
-All defaults are SPEC §3 (the thesis' Unity rigidbody and eq. 3.2-3.5).
+All defaults are the thesis' Unity rigidbody and eq. 3.2-3.5.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ class DroneParams:
 
 @dataclasses.dataclass(frozen=True)
 class DroneConfig:
-    """Static drone configuration (hashable; SPEC §3 defaults).
+    """Static drone configuration (hashable).
 
     Model (baked into the MjModel):
         timestep: physics step in seconds (Unity fixedDeltaTime).

@@ -8,7 +8,7 @@ left-handed (x right, y up, z forward), so its "right" is our -lateral and its p
 negative yaw; a learned policy does not care, and every part of octovox_jax uses the convention
 here.
 
-Unity actuation, per physics step (thesis eq. 3.2-3.3, SPEC §3). In Unity terms, every FixedUpdate
+Unity actuation, per physics step (thesis eq. 3.2-3.3). In Unity terms, every FixedUpdate
 adds a body-frame velocity change eta1 * move_speed * a_xyz and a yaw-rate change
 clip(beta * turn, -1, 1) * eta2 (ForceMode.VelocityChange: no mass or inertia involved). PhysX then
 runs one simulation step of dt; from its sources (Sc::BodySim::updateForces adds the velocity

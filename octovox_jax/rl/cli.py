@@ -118,7 +118,7 @@ class TrainArgs:
 
     agent: str = _arg(
         "explorer-entropy-8",
-        f"thesis run name (SPEC 7; a -sac modifier trains with SAC), or '{TOY_AGENT}[-sac]' for "
+        f"thesis run name (a -sac modifier trains with SAC), or '{TOY_AGENT}[-sac]' for "
         "the toy env",
     )
     scene: str = _arg("island-large", "scene name")

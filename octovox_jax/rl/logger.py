@@ -20,7 +20,7 @@ import numpy as np
 JSONL = "metrics.jsonl"
 CSV = "metrics.csv"
 
-# Console labels of the headline metrics, in order (SPEC 9's in-depth metrics first).
+# Console labels of the headline metrics, in order (the in-depth metrics first).
 PROGRESS_METRICS = (
     ("episode/return", "return"),
     ("episode/objects_scanned", "objects"),

@@ -1,4 +1,4 @@
-"""Soft Actor-Critic with ML-Agents' settings (SPEC 8), replay buffer on device, all under jit.
+"""Soft Actor-Critic with ML-Agents' settings, replay buffer on device, all under jit.
 
 ML-Agents -> octovox_jax mapping (``ml-agents/trainers/sac``, torch)
 ----------------------------------------------------------------------
@@ -13,7 +13,7 @@ ML-Agents -> octovox_jax mapping (``ml-agents/trainers/sac``, torch)
   ``V: 0.5 mean (V(s) - (min_i Q_i(s, a~pi) - alpha log pi))^2``; policy: ``mean(alpha log pi -
   Q_1(s, a~pi))``; entropy coefficient: ``-mean(log alpha (log pi + target))`` with target
   entropy ``-A`` (``continuous_target_entropy_scale`` 1); ``alpha`` starts at ``init_entcoef``
-  0.5 (SPEC 8; ML-Agents' default is 1). Three Adam optimizers (policy; Q and V together; log
+  0.5 (ML-Agents' default is 1). Three Adam optimizers (policy; Q and V together; log
   alpha), learning rate 3e-4, constant by default (ML-Agents' SAC default);
 - ``steps_per_update`` 10: each update cycle steps the B envs ``rollout_length`` times (T x B
   agent steps) into the buffer, then takes ``T x B / steps_per_update`` gradient steps on
@@ -63,7 +63,7 @@ class SACConfig:
     rollout_length: int = 64  # env steps per env between two series of gradient steps
     buffer_size: int = 50_000  # transitions in the replay buffer (ML-Agents buffer_size)
     batch_size: int = 128  # transitions per gradient step (ML-Agents SAC batch_size)
-    steps_per_update: float = 10.0  # agent steps per gradient step (SPEC 8)
+    steps_per_update: float = 10.0  # agent steps per gradient step
     buffer_init_steps: int = 0  # transitions collected before learning starts
     total_steps: int = 30_000_000
     schedule: str = "constant"  # learning-rate schedule (ML-Agents' SAC default)

@@ -67,7 +67,7 @@ class SceneInfo:
         max_objects: K, object slots per layout (padded; unused slots have class -1).
         max_voxels: V, voxels per object slot (padded).
         asset_grid_size: G, edge of every asset's local voxel index grid (cells).
-        sensor_radius: grid-sensor range in metres (SPEC §2 table).
+        sensor_radius: grid-sensor range in metres.
         mode: "objects" (all objects present), "sequential" (darpa-obj: one at a time, next
             appears when the current is scanned) or "coverage" (darpa-env: no objects, coverage
             scored on the lower half of the volume).

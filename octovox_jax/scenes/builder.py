@@ -1,6 +1,6 @@
 """Sampling and rasterizing L randomized layouts of a scene into a ``SceneBank`` (host-only NumPy).
 
-Per layout, in this order (SPEC §2, thesis §3.5.2: positions and yaws of every asset and of the
+Per layout, in this order (thesis §3.5.2: positions and yaws of every asset and of the
 drone are re-randomized):
 
 1. the drone spawn: capsule centre uniform in the spawn region and height range, yaw uniform;

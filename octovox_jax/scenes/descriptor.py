@@ -108,8 +108,8 @@ class SpawnRules:
         region: xy box of the spawn position.
         height: (min, max) height of the capsule centre.
         clearance: xy radius around the spawn kept free of obstacles and objects.
-        capsule_radius: the drone collider's radius (SPEC §3: 0.4 m).
-        capsule_height: the collider's total height, caps included (SPEC §3: 1.5 m).
+        capsule_radius: the drone collider's radius (0.4 m).
+        capsule_height: the collider's total height, caps included (1.5 m).
     """
 
     region: Region

@@ -1,4 +1,4 @@
-"""The simulated object detector (thesis §3.3.4, SPEC §4).
+"""The simulated object detector (thesis §3.3.4).
 
 The thesis ran YOLO on a forward camera. No renderer and no YOLO weights exist here, so the detector
 is simulated on the grid sensor's ray fan: a forward camera frustum (60 x 45 degrees by default,

@@ -4,7 +4,7 @@ The thesis keeps a short-term memory of what the object detector reported over t
 decisions (the "temporal buffer", also called semantic map M^Sem) and derives from it:
 
 * the *rationalized class density* e (the thesis' ``RationalizedClassEntropy``): following
-  SPEC §4 and the thesis text ("the semantic map allows the agent collect the number of classes
+  the thesis text ("the semantic map allows the agent collect the number of classes
   detected by the object detector over the past N timesteps"), e is the mean over the buffer's N
   decisions of the number of distinct classes detected at each decision. Decisions before the
   first one (right after a reset) count as "nothing detected", so e ramps up over N decisions, as

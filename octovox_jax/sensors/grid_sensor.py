@@ -41,7 +41,7 @@ SAMPLING = ("centre", "projected")
 
 @dataclasses.dataclass(frozen=True)
 class GridSensorConfig:
-    """Static grid-sensor settings (SPEC §4 defaults).
+    """Static grid-sensor settings (defaults).
 
     Attributes:
         variant: "panoramic" (360 x +-81 deg) or "smallcam" (a forward camera ``smallcam_fov`` wide,

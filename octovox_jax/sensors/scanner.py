@@ -39,7 +39,7 @@ from octovox_jax.sensors.raycast import RayAccel, RayConfig, cast_rays, material
 
 @dataclasses.dataclass(frozen=True)
 class ScannerConfig:
-    """Static scanner settings (SPEC §4 defaults).
+    """Static scanner settings (defaults).
 
     Attributes:
         variant: "sphere" or "bigscanner".

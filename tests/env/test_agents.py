@@ -13,11 +13,11 @@ from octovox_jax.env.agents import AgentConfig, list_agents, list_modifiers, par
 
 NAMES_FILE = pathlib.Path(__file__).with_name("thesis_run_names.txt")
 
-# The tables whose rows must all resolve (SPEC §7).
+# The tables whose rows must all resolve.
 THESIS_TABLES = [f"4.{i}" for i in range(1, 13)] + ["5.1"] + [f"A.{i}" for i in range(4, 9)]
 
-# SPEC §7's base list, written out by hand.
-SPEC_BASES = (
+# The thesis' base list, written out by hand.
+THESIS_BASES = (
     ["random", "octree-4", "octree-8", "octree-16", "blind-octree-explorer"]
     + ["pathak-4", "pathak-8", "pathak-16", "voxel"]
     + ["voxel++025", "voxel++050", "voxel++075", "voxel++100", "blind-agent-voxel"]
@@ -27,8 +27,8 @@ SPEC_BASES = (
     + ["explorer-entropy-4", "explorer-entropy-8", "explorer-entropy-16"]
     + ["explorer-4", "explorer-8", "explorer-16"]
 )
-SPEC_MODIFIERS = ["-nospeed", "-nolinger", "-constrained", "-pigeon", "-pathak", "-oracle", "-4"]
-SPEC_MODIFIERS += ["-8", "-16", "-noTrainEntropy", "-sac", "ev_smallcam.", "ev_bigscanner."]
+THESIS_MODIFIERS = ["-nospeed", "-nolinger", "-constrained", "-pigeon", "-pathak", "-oracle", "-4"]
+THESIS_MODIFIERS += ["-8", "-16", "-noTrainEntropy", "-sac", "ev_smallcam.", "ev_bigscanner."]
 
 
 def _thesis_names() -> dict[str, list[str]]:
@@ -70,14 +70,14 @@ def test_every_thesis_run_name_resolves(table):
 
 
 def test_list_agents_is_spec_base_list():
-    assert list_agents() == SPEC_BASES
+    assert list_agents() == THESIS_BASES
     for base in list_agents():
         assert parse_agent(base).name == base
 
 
 def test_list_modifiers_has_spec_modifiers():
     mods = list_modifiers()
-    assert set(SPEC_MODIFIERS) <= set(mods)
+    assert set(THESIS_MODIFIERS) <= set(mods)
     assert len(mods) == len(set(mods))
 
 

@@ -1,8 +1,8 @@
-"""Every reward term of eq. 3.6 on a situation built in the real env (SPEC §4, §6).
+"""Every reward term of eq. 3.6 on a situation built in the real env.
 
 The drone is placed (its qpos/qvel replaced in a reset state) next to a wall, in front of an object,
 high above the ground, ... and stepped through the real ``env.step``; each term is compared with a
-value derived by hand from SPEC §6 / ``reward_params`` and from the env's own arrays before and
+value derived by hand from ``reward_params`` and from the env's own arrays before and
 after the step (octree leaves, scanned-voxel masks, the linger counter, the detector's buffer).
 
 Two agents cover the terms and both kinds of wall: ``explorer-entropy-8`` (R_VOX at 100 %, R_OCT

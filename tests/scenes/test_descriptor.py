@@ -1,4 +1,4 @@
-"""Scene descriptors: the SPEC §2 table, validation errors, the OCTOVOX_SCENES override."""
+"""Scene descriptors: the named scenes, validation errors, the OCTOVOX_SCENES override."""
 
 import json
 import os

@@ -12,7 +12,7 @@ import pytest
 from octovox_jax.scenes.bank import VOC_CLASSES
 from octovox_jax.semantics import detector as dt
 
-# The SPEC fan: 6 degree cells, 27 latitudes within +-81 degrees, 60 longitudes over 360 degrees.
+# The default fan: 6 degree cells, 27 latitudes within +-81 degrees, 60 longitudes over 360 degrees.
 LAT = np.radians(-78.0 + 6.0 * np.arange(27)).astype(np.float32)
 LON = np.radians(-177.0 + 6.0 * np.arange(60)).astype(np.float32)
 FAR = 100.0

@@ -1,5 +1,5 @@
 <!--
-  octovox_jax drone (SPEC §3): the thesis' Unity rigidbody as an MJCF model.
+  octovox_jax drone: the thesis' Unity rigidbody as an MJCF model.
 
   Frames and units: metres, seconds, z up. The scene volume is the box [0, size); the values below are
   for a 32 x 32 x 16 m scene (island-small). octovox_jax.physics.model.build_model loads this file
