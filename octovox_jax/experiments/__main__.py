@@ -1,11 +1,13 @@
 """``python -m octovox_jax.experiments run|status|report``: the reproduction experiments.
 
     python -m octovox_jax.experiments run explorer-entropy-8 random --max-minutes 9
+    python -m octovox_jax.experiments run 4.1 4.2 --num-seeds 5   # the rows of thesis tables
     python -m octovox_jax.experiments status
     python -m octovox_jax.experiments report          # experiments/REPORT.md from the results
 
-``run`` trains and evaluates the named rows (``list`` shows them) in order, skipping rows that
-already have a result file (``--force`` redoes them); see ``experiments.runner``.
+``run`` trains and evaluates the named rows or the rows of the named thesis tables (``list``
+shows them; ``ablations`` and ``all`` too) in order, skipping rows that already have a result file
+(``--force`` redoes them); see ``experiments.runner``.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ def _parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="train and evaluate rows")
-    r.add_argument("rows", nargs="+", help="row names (see `list`), or 'all'")
+    r.add_argument("rows", nargs="+",
+                   help="row names, thesis tables (e.g. 4.5), 'ablations' or 'all'")  # fmt: skip
     r.add_argument("--max-minutes", type=float, default=None,
                    help="stop cleanly before this many minutes have passed")  # fmt: skip
     r.add_argument("--force", action="store_true", help="redo rows that have a result")
@@ -40,7 +43,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--results", type=Path, default=runner.DEFAULT_RESULTS)
     r.add_argument("--runs", type=Path, default=runner.DEFAULT_RUNS)
-    r.add_argument("--seeds", type=int, default=None, help="override the rows' seed count")
+    r.add_argument(
+        "--seeds",
+        "--num-seeds",
+        dest="seeds",
+        type=int,
+        default=None,
+        help="override the rows' seed count (trained together in one program)",
+    )
     r.add_argument("--episodes", type=int, default=None, help="override the rows' episodes")
     r.add_argument("--total-steps", type=int, default=None,
                    help="override the rows' budget (for CPU-scale checks)")  # fmt: skip
@@ -48,6 +58,21 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--scene", default=None, help="override the rows' scene")
     r.add_argument("--eval-steps", type=int, nargs="+", default=None,
                    help="override the rows' evaluation episode lengths (decisions)")  # fmt: skip
+    r.add_argument(
+        "--darpa",
+        nargs="+",
+        default=None,
+        metavar="TEST",
+        help="override the rows' DARPA tests (obj-goal, env-goal, or none)",
+    )
+    r.add_argument(
+        "--export-policies",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also copy each trained seed's policy (actor only) and logs to DIR/<row>/ "
+        "(`run --runs DIR --force` evaluates them again without training)",
+    )
     s = sub.add_parser("status", help="what is done, missing, and the time the rest needs")
     s.add_argument("--results", type=Path, default=runner.DEFAULT_RESULTS)
     rp = sub.add_parser("report", help="regenerate REPORT.md from the result files")
@@ -58,17 +83,21 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _select(names: list[str]) -> list[rows_lib.Row]:
-    if names == ["all"]:
-        return list(rows_lib.ROWS.values())
-    return [rows_lib.get_row(n) for n in names]
+    return rows_lib.select(names)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.cmd == "list":
         for r in rows_lib.ROWS.values():
-            print(f"{r.name:32s} table {r.table:8s} {r.agent} on {r.scene}, {r.seeds} seed(s), "
-                  f"{r.total_steps:,} steps{'  ' + r.note if r.note else ''}")  # fmt: skip
+            what = (
+                f"shows {r.same_as}'s result"
+                if r.same_as
+                else f"{r.agent} on {r.scene}, {r.seeds} seed(s), {r.total_steps:,} steps"
+            )
+            darpa = f", DARPA {'+'.join(r.darpa)}" if r.darpa else ""
+            print(f"{r.name:34s} table {'/'.join(r.tables):12s} {what}{darpa}"
+                  f"{'  ' + r.note if r.note else ''}")  # fmt: skip
         return 0
     if args.cmd == "report":
         out = runner_report(args.results, args.out)
@@ -77,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "status":
         total = 0.0
         for r in rows_lib.ROWS.values():
+            if r.same_as:
+                print(f"{r.name:34s} shows {r.same_as}")
+                continue
             done = runner.is_done(r, args.results)
             est = runner.estimate_seconds(r, args.results)
             if not done and not math.isnan(est):
@@ -90,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                     else f"missing, needs ~{est / 60:.1f} min"
                 )
             )
-            print(f"{r.name:32s} {when}")
+            print(f"{r.name:34s} {when}")
         print(f"rest: ~{total / 60:.1f} GPU minutes at the measured rates (rows without a "
               f"measured rate at their seed count are not counted)")  # fmt: skip
         return 0
@@ -118,6 +150,14 @@ def main(argv: list[str] | None = None) -> int:
                                  ("num_envs", args.num_envs), ("scene", args.scene),
                                  ("eval_steps", tuple(args.eval_steps or ()) or None))
                if v is not None}  # fmt: skip
+    if args.darpa is not None:
+        tests = () if args.darpa == ["none"] else tuple(args.darpa)
+        bad = [t for t in tests if t not in ("obj-goal", "env-goal")]
+        if bad:
+            print(f"error: unknown DARPA test {bad[0]!r}; valid: obj-goal, env-goal, none",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        changes["darpa"] = tests
     t_start = time.time()
     deadline = None if args.max_minutes is None else t_start + 60 * args.max_minutes
     for row in selected:
@@ -143,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{row.total_steps:,} steps)", flush=True)  # fmt: skip
         status = runner.run_row(row, args.results, args.runs, deadline, args.force,
                                 log=lambda s: print(s, flush=True),
-                                eval_reserve_s=args.eval_reserve)  # fmt: skip
+                                eval_reserve_s=args.eval_reserve,
+                                export_dir=args.export_policies)  # fmt: skip
         print(f"{row.name}: {status}", flush=True)
         if status in ("interrupted", "partial"):
             return 0

@@ -119,3 +119,64 @@ def evaluate_row(
 
 # Metrics kept per episode in the result files (the rest only as per-seed means and SDs).
 EPISODE_KEYS = ("objects_scanned", "voxels_scanned", "leaves_visited", "episode_length_pct")
+
+
+# The DARPA numbers kept per seed (means over that seed's episodes; missing ones left out).
+DARPA_KEYS = {
+    "obj-goal": ("time_to_goal_1", "time_to_goal_2", "time_to_goal_3", "avg_time_to_goal",
+                 "avg_s_per_m", "total_time", "goals_reached", "reached_goal_1",
+                 "reached_goal_2", "reached_goal_3"),
+    "env-goal": ("ttc_10", "ttc_20", "ttc_30", "ttc_50", "ttc_100", "final_coverage_pct",
+                 "reached_10", "reached_20", "reached_30", "reached_100"),
+}  # fmt: skip
+
+
+def evaluate_darpa(
+    run_dirs: Sequence[str | Path],
+    test: str,
+    *,
+    episodes: int,
+    max_steps: int | None = None,
+    seed: int = 0,
+    chunk: int = 500,
+) -> dict[str, Any]:
+    """One DARPA test (``eval.darpa``) of every seed of a row, in one compiled rollout.
+
+    The test env is ``eval.darpa.prepare``'s (the test scene, ``max_steps`` decisions: 8000 by
+    default); all seeds' actors
+    act side by side as in ``evaluate_row``. Each seed's numbers are the test's summaries over its
+    own episodes: a time is the mean over the episodes that reached it, and ``reached_*`` says in
+    what fraction of episodes that was.
+
+    Returns:
+        ``{"per_seed": [{key: mean or None}], "episodes", "max_steps", "seconds", "device"}``.
+    """
+    from octovox_jax.eval import darpa
+    from octovox_jax.eval import metrics as M
+
+    runs = [policy_lib.load_run(d) for d in run_dirs]
+    prep = darpa.prepare(darpa.EvalSpec(test=test, run_dir=str(run_dirs[0]), max_steps=max_steps))
+    for r in runs:
+        policy_lib.check_compatible(r, prep.env, test)
+    n = len(runs)
+    policy = stacked_policy(runs, prep.env, episodes)
+    cfg = RolloutConfig(num_episodes=n * episodes, seed=seed, chunk=min(chunk, prep.max_steps),
+                        stop_at_full_coverage=test == "env-goal")  # fmt: skip
+    t0 = time.perf_counter()
+    roll = run_rollout(prep.env, policy, cfg, max_steps=prep.max_steps)
+    book = darpa.bookkeeping(test, roll, float(prep.env.config.drone.decision_dt))
+    summarize = M.obj_goal_summary if test == "obj-goal" else M.env_goal_summary
+    per_seed = []
+    for s in range(n):
+        part = {k: np.asarray(v)[s * episodes:(s + 1) * episodes]
+                for k, v in book["per_episode"].items()}  # fmt: skip
+        summ = summarize(part)
+        per_seed.append({k: summ[k]["mean"] for k in DARPA_KEYS[test] if k in summ})
+    return {
+        "per_seed": per_seed,
+        "checkpoint_steps": [r.step for r in runs],
+        "episodes": episodes,
+        "max_steps": int(prep.max_steps),
+        "seconds": time.perf_counter() - t0,
+        "device": str(jax.devices()[0]),
+    }

@@ -13,20 +13,52 @@ from pathlib import Path
 from typing import Any
 
 from octovox_jax.experiments import stats
-from octovox_jax.experiments.rows import ROWS
+from octovox_jax.experiments.claims import claims_section
+from octovox_jax.experiments.rows import ROWS, tables
 
 # (column title, our metric key, thesis key, digits)
-COLUMNS = (
-    ("Episode Length %", "episode_length_pct", "episode_length_pct", 0),
-    ("Objects Scanned", "objects_scanned", "objects_scanned", 2),
-    ("SD (episodes)", "objects_scanned_sd", "objects_scanned_sd", 2),
-    ("Leaf Nodes Visited", "leaves_visited", "leaves_visited", 1),
-    ("Leaf Nodes Visited %", "leaves_visited_pct_thesis", "leaves_visited_pct", 2),
-    ("Visited Volume (thesis m^3)", "visited_volume_thesis", "visited_volume", 0),
-    ("F1 (thesis fit)", "f1_thesis", "f1", 2),
-    ("F1 (ours)", "f1", None, 2),
-    ("Collisions", "collisions", None, 2),
-)
+COLUMNS = {
+    "length": ("Episode Length %", "episode_length_pct", "episode_length_pct", 0),
+    "objects": ("Objects Scanned", "objects_scanned", "objects_scanned", 2),
+    "sd": ("SD (episodes)", "objects_scanned_sd", "objects_scanned_sd", 2),
+    "leaves": ("Leaf Nodes Visited", "leaves_visited", "leaves_visited", 1),
+    "leaves_pct": ("Leaf Nodes Visited %", "leaves_visited_pct_thesis", "leaves_visited_pct", 2),
+    "volume": ("Visited Volume (thesis m^3)", "visited_volume_thesis", "visited_volume", 0),
+    "f1_thesis": ("F1 (thesis fit)", "f1_thesis", "f1", 2),
+    "f1": ("F1 (ours)", "f1", None, 2),
+    "collisions": ("Collisions", "collisions", None, 2),
+}
+# The columns each thesis table reports (ours beside them; collisions are always shown).
+_OBJECTS = ("length", "objects", "sd", "leaves", "collisions")
+_OCTREE = ("length", "leaves", "leaves_pct", "volume", "collisions")
+_MIXED = ("length", "objects", "f1_thesis", "f1", "volume", "collisions")
+TABLE_COLUMNS = {
+    "4.1": _OBJECTS, "4.2": _OBJECTS, "4.3": _OCTREE, "4.4": _OCTREE, "4.5": _MIXED,
+    "4.9": ("objects", "sd", "leaves", "volume", "collisions"), "4.11": _MIXED, "4.12": _MIXED,
+}  # fmt: skip
+# DARPA columns: (title, key, digits) per test.
+DARPA_COLUMNS = {
+    "obj-goal": (("Time to Goal #1", "time_to_goal_1", 0), ("#2", "time_to_goal_2", 0),
+                 ("#3", "time_to_goal_3", 0), ("Avg. Time to Goal", "avg_time_to_goal", 0),
+                 ("Avg. s/m", "avg_s_per_m", 1), ("Goals Reached", "goals_reached", 2)),
+    "env-goal": (("TTC 10%", "ttc_10", 0), ("TTC 20%", "ttc_20", 0), ("TTC 30%", "ttc_30", 0),
+                 ("TTC 100%", "ttc_100", 0), ("Final Coverage %", "final_coverage_pct", 1)),
+}  # fmt: skip
+DARPA_TABLES = {"4.7": "obj-goal", "4.8": "env-goal"}
+# The metric each table's plot shows: (our key, thesis key, axis label).
+PLOT_METRIC = {
+    "4.1": ("objects_scanned", "objects_scanned", "objects scanned per episode"),
+    "4.2": ("objects_scanned", "objects_scanned", "objects scanned per episode"),
+    "4.3": ("leaves_visited", "leaves_visited", "octree leaves visited per episode"),
+    "4.4": ("leaves_visited", "leaves_visited", "octree leaves visited per episode"),
+    "4.5": ("f1_thesis", "f1", "F1 (thesis fit)"),
+    "4.9": ("objects_scanned", "objects_scanned", "objects scanned per episode"),
+    "4.10": ("leaves_visited", "leaves_visited", "octree leaves visited per episode"),
+    "4.11": ("objects_scanned", "objects_scanned", "objects scanned per episode"),
+    "4.12": ("objects_scanned", "objects_scanned", "objects scanned per episode"),
+    "4.7": ("avg_time_to_goal", "avg_time_to_goal", "avg. time to goal (s)"),
+    "4.8": ("ttc_30", "ttc_30", "time to 30 % coverage (s)"),
+}
 
 
 def load_results(results_dir: str | Path) -> dict[str, dict]:
@@ -50,31 +82,48 @@ def _thesis(v: Any, digits: int) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
 
-def row_table(results: list[dict], steps: str = "1000") -> str:
+def row_table(results: list[dict], steps: str = "1000", columns=tuple(COLUMNS)) -> str:
     """A markdown table: per row and column, ours (mean [95 % CI], n seeds) | thesis."""
+    cols = [COLUMNS[c] for c in columns]
     head = ["Row", "Seeds"]
-    for title, _, tkey, _ in COLUMNS:
+    for title, _, tkey, _ in cols:
         head.append(title)
         if tkey is not None:
             head.append("thesis")
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for r in results:
         summ = r["summary"].get(steps)
-        label = f"`{r['row']}`"
+        label = r.get("label", f"`{r['row']}`")
         if summ is None and steps == "1000" and r["eval"]:
             # A row evaluated at other lengths only: its first, marked.
             first = next(iter(r["eval"]))
-            summ, label = r["summary"][first], f"`{r['row']}` ({first} decisions)"
+            summ, label = r["summary"][first], f"{label} ({first} decisions)"
         if summ is None:
             continue
         if r.get("partial"):
             steps_done = min((t.get("env_steps") or 0) for t in r["train"]) if r["train"] else 0
             label += f" (partial: {steps_done / 1e6:.1f}M of {r['total_steps'] / 1e6:.0f}M steps)"
         cells = [label, str(r["seeds"])]
-        for _, key, tkey, digits in COLUMNS:
+        for _, key, tkey, digits in cols:
             cells.append(_cell(summ.get(key), digits))
             if tkey is not None:
                 cells.append(_thesis(r["thesis"].get(tkey), digits))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def darpa_table(entries: list[dict], test: str) -> str:
+    """Ours (mean over seeds [95 % CI]) | thesis for each DARPA column of ``test``."""
+    head = ["Row", "Seeds"]
+    for title, _, _ in DARPA_COLUMNS[test]:
+        head += [title, "thesis"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for e in entries:
+        d = e["darpa"][test]
+        thesis = e["darpa_thesis"].get(test, {})
+        cells = [e["label"], str(len(d["per_seed"]))]
+        for _, key, digits in DARPA_COLUMNS[test]:
+            cells += [_cell(d["summary"].get(key), digits), _thesis(thesis.get(key), digits)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -112,8 +161,37 @@ def ablation_table(results: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def render(results_dir: str | Path) -> str:
-    """The whole REPORT.md text."""
+def table_entries(results: dict[str, dict], table: str) -> list[dict]:
+    """The result of each row of a thesis table that has one, labelled by the row and carrying
+    the row's current thesis numbers (a ``same_as`` row shows its source row's result)."""
+    out = []
+    for row in ROWS.values():
+        if row.ablation_of or table not in row.tables:
+            continue
+        r = results.get(row.same_as or row.name)
+        if r is None:
+            continue
+        label = f"`{row.name}`" + (f" (= `{row.same_as}`)" if row.same_as else "")
+        out.append({**r, "label": label, "thesis": row.thesis_numbers,
+                    "darpa_thesis": row.darpa_thesis_numbers})  # fmt: skip
+    return out
+
+
+def table_groups() -> list[tuple[str, ...]]:
+    """The thesis tables in order, those with the very same rows (4.9 and 4.10) merged."""
+    groups: list[tuple[str, ...]] = []
+    members = {t: [r.name for r in ROWS.values() if not r.ablation_of and t in r.tables]
+               for t in tables()}  # fmt: skip
+    for t in tables():
+        if groups and members[groups[-1][-1]] == members[t]:
+            groups[-1] = groups[-1] + (t,)
+        else:
+            groups.append((t,))
+    return groups
+
+
+def render(results_dir: str | Path, plots: bool = True) -> str:
+    """The whole REPORT.md text (with links to the plots ``plot_tables`` writes for it)."""
     results = load_results(results_dir)
     parts = [
         "# Reproduction report",
@@ -123,24 +201,45 @@ def render(results_dir: str | Path) -> str:
         "produced it. Ours: mean over seeds [95 % Student-t interval over seeds] (n = seeds); "
         "each seed is evaluated over its row's episodes (100 unless the file says otherwise), "
         "episodes of 1000 decisions (100 s) unless marked. The SD column is the mean over seeds "
-        "of the SD over episodes, as the thesis' SD is over episodes. Rows without a result "
-        "file have not been run yet.",
+        "of the SD over episodes, as the thesis' SD is over episodes. DARPA times are seconds of "
+        "simulated time, each seed's mean over the episodes that reached the goal or level "
+        "(Goals Reached: the mean count of the three). Rows without a result file have not been "
+        "run yet.",
+        "",
+        "## The thesis' claims",
+        "",
+        "A claim is held when every comparison's 95 % interval excludes 0 in the claimed "
+        "direction, not held when one excludes 0 the other way, undecided otherwise (one seed "
+        "gives no interval); partial rows (training cut off) do not count.",
+        "",
+        claims_section(results),
         "",
     ]
-    mains = [r for r in results.values() if not r.get("ablation_of")]
-    tables: dict[str, list[dict]] = {}
-    for r in mains:
-        tables.setdefault(r["table"], []).append(r)
-    for table in sorted(tables):
-        parts += [f"## Thesis Table {table}", "", row_table(tables[table]), ""]
-        long = [r for r in tables[table] if "5000" in r["summary"]]
+    for group in table_groups():
+        entries = table_entries(results, group[0])
+        title = " and ".join(group)
+        parts += [f"## Thesis Table{'s' if len(group) > 1 else ''} {title}", ""]
+        if plots and _bars(results, group[0]):
+            parts += [f"![Table {title}]({plot_path(group)})", ""]
+        test = DARPA_TABLES.get(group[0])
+        if test is not None:
+            entries = [e for e in entries if test in (e.get("darpa") or {})]
+            parts += [darpa_table(entries, test) if entries else "(no result yet)", ""]
+            continue
+        if not entries:
+            parts += ["(no result yet)", ""]
+            continue
+        parts += [row_table(entries, columns=TABLE_COLUMNS.get(group[0], tuple(COLUMNS))), ""]
+        long = [e for e in entries if "5000" in e["summary"]]
         if long:
             parts += ["Episodes of 5000 decisions (the other reading of the thesis' "
-                      "\"5,000 timesteps\"):", "", row_table(long, "5000"), ""]  # fmt: skip
+                      "\"5,000 timesteps\"):", "",
+                      row_table(long, "5000", TABLE_COLUMNS.get(group[0], tuple(COLUMNS))),
+                      ""]  # fmt: skip
     if any(r.get("ablation_of") for r in results.values()):
         parts += ["## Ablations of the proposed method (one seed each unless stated)", "",
                   ablation_table(results), ""]  # fmt: skip
-    missing = [n for n in ROWS if n not in results]
+    missing = [n for n, r in ROWS.items() if not r.same_as and n not in results]
     if missing:
         parts += ["## Not run yet", "", ", ".join(f"`{n}`" for n in missing), ""]
     parts += ["## Where each number comes from", ""]
@@ -151,8 +250,75 @@ def render(results_dir: str | Path) -> str:
     return "\n".join(parts) + "\n"
 
 
+def _bars(results: dict[str, dict], table: str) -> list[tuple[str, dict, float | None]]:
+    """(row, our summary of the table's plot metric, thesis value) per row that has one."""
+    key, tkey, _ = PLOT_METRIC.get(table, PLOT_METRIC["4.1"])
+    test = DARPA_TABLES.get(table)
+    bars = []
+    for e in table_entries(results, table):
+        if test is not None:
+            d = (e.get("darpa") or {}).get(test)
+            s, thesis = (d or {}).get("summary", {}).get(key), e["darpa_thesis"].get(test, {})
+        else:
+            # At 1000 decisions, or (as in the tables) the row's first evaluated length.
+            length = "1000" if "1000" in e["summary"] else next(iter(e.get("eval") or {}), "")
+            s, thesis = e["summary"].get(length, {}).get(key), e["thesis"]
+        if s and s.get("mean") is not None:
+            bars.append((e["label"].strip("`").split("` (")[0], s, thesis.get(tkey)))
+    return bars
+
+
+def plot_path(group: tuple[str, ...]) -> str:
+    """A table group's plot, relative to the report."""
+    return f"plots/table-{'-'.join(group)}.png"
+
+
+def plot_tables(results_dir: str | Path, out_dir: str | Path) -> dict[str, Path]:
+    """One bar plot per thesis table with results: our mean per row with its 95 % interval,
+    the thesis' value marked. Returns table -> PNG path (deterministic files: no timestamps)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    results = load_results(results_dir)
+    out_dir = Path(out_dir)
+    written = {}
+    for group in table_groups():
+        table = group[0]
+        _, _, label = PLOT_METRIC.get(table, PLOT_METRIC["4.1"])
+        bars = _bars(results, table)
+        if not bars:
+            continue
+        fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(bars), 3.6), dpi=100)
+        xs = range(len(bars))
+        means = [b[1]["mean"] for b in bars]
+        lows = [b[1]["lo"] if b[1].get("lo") is not None else b[1]["mean"] for b in bars]
+        highs = [b[1]["hi"] if b[1].get("hi") is not None else b[1]["mean"] for b in bars]
+        err = [[m - lo for m, lo in zip(means, lows, strict=True)],
+               [hi - m for m, hi in zip(means, highs, strict=True)]]  # fmt: skip
+        ax.bar(xs, means, yerr=err, capsize=3, color="tab:blue", label="ours (95 % CI)")
+        tx = [x for x in xs if bars[x][2] is not None]
+        if tx:
+            ax.scatter(tx, [bars[x][2] for x in tx], marker="D", color="tab:red", zorder=3,
+                       label="thesis")  # fmt: skip
+        ax.set_xticks(list(xs), [b[0] for b in bars], rotation=30, ha="right", fontsize=7)
+        ax.set_ylabel(label)
+        ax.set_title(f"Table {' and '.join(group)}")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        path = out_dir / Path(plot_path(group)).name
+        fig.savefig(path, metadata={"Software": None})
+        plt.close(fig)
+        written[table] = path
+    return written
+
+
 def write_report(results_dir: str | Path, out: str | Path) -> Path:
+    """REPORT.md and its plots (``plots/`` beside it) from the result files."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    plot_tables(results_dir, out.parent / "plots")
     out.write_text(render(results_dir))
     return out

@@ -13,6 +13,14 @@ The thesis' columns, as named here (values are per episode):
     leaves_visited_pct        "Octree Leaf Nodes Visited %" (over 4000 / 500 / 62.5 leaves)
     visited_volume            "Visited Volume (m^3)" (the thesis' figure: leaves x leaf edge)
     f1                        "F1-score" (Table 4.5)
+
+DARPA columns (``darpa_thesis``; seconds of simulated time, Tables 4.7 and 4.8):
+    time_to_goal_1..3, avg_time_to_goal, avg_s_per_m     obj-goal
+    ttc_10, ttc_20, ttc_30, ttc_100                      env-goal
+
+A row with ``same_as`` is the same agent and setup as another row under another thesis name (the
+thesis' ``explorer-8`` of Tables 4.11 and 4.12 is ``explorer-entropy-8``, identical config): it is
+never trained, and the report shows that row's result beside this row's thesis numbers.
 """
 
 from __future__ import annotations
@@ -43,6 +51,12 @@ class Row:
         thesis: the thesis' published numbers for this line (column -> value).
         ablation_of: the row this one changes one mechanism of, if any.
         note: what the row tests.
+        darpa: DARPA tests ("obj-goal", "env-goal") the trained seeds also take, right after
+            the in-depth evaluation (``darpa_episodes`` episodes of 8000 decisions per seed).
+        darpa_thesis: the thesis' DARPA numbers per test (test -> ((column, value), ...)).
+        darpa_episodes: DARPA episodes per seed and test.
+        darpa_steps: decisions per DARPA episode (the thesis' 40,000 timesteps: 8000).
+        same_as: the row whose result this one shows (same agent and setup), if any.
     """
 
     name: str
@@ -60,71 +74,166 @@ class Row:
     thesis: tuple[tuple[str, float], ...] = ()
     ablation_of: str | None = None
     note: str = ""
+    darpa: tuple[str, ...] = ()
+    darpa_thesis: tuple[tuple[str, tuple[tuple[str, float], ...]], ...] = ()
+    darpa_episodes: int = 20
+    darpa_steps: int = 8000
+    same_as: str | None = None
 
     @property
     def thesis_numbers(self) -> dict[str, float]:
         return dict(self.thesis)
 
+    @property
+    def darpa_thesis_numbers(self) -> dict[str, dict[str, float]]:
+        return {test: dict(cols) for test, cols in self.darpa_thesis}
+
+    @property
+    def tables(self) -> tuple[str, ...]:
+        """The thesis tables this row is a line of ("4.9/4.10" is both 4.9 and 4.10)."""
+        own = tuple(self.table.split("/"))
+        extra = {"obj-goal": "4.7", "env-goal": "4.8"}
+        return own + tuple(extra[t] for t in self.darpa if extra[t] not in own)
+
+
+def _objects(length, objects, sd) -> tuple[tuple[str, float], ...]:
+    """The thesis' object columns (Tables 4.1, 4.2)."""
+    return (("episode_length_pct", length), ("objects_scanned", objects),
+            ("objects_scanned_sd", sd))  # fmt: skip
+
+
+def _octree(length, leaves, pct, volume) -> tuple[tuple[str, float], ...]:
+    """The thesis' octree columns (Tables 4.3, 4.4)."""
+    return (("episode_length_pct", length), ("leaves_visited", leaves),
+            ("leaves_visited_pct", pct), ("visited_volume", volume))  # fmt: skip
+
+
+def _mixed(length, objects, f1, volume) -> tuple[tuple[str, float], ...]:
+    """The thesis' mixed columns (Tables 4.5, 4.11; Table 4.12 has no F1)."""
+    cols = (("episode_length_pct", length), ("objects_scanned", objects), ("f1", f1),
+            ("visited_volume", volume))  # fmt: skip
+    return tuple(c for c in cols if c[1] is not None)
+
+
+def _small(objects, sd, leaves, volume) -> tuple[tuple[str, float], ...]:
+    """The thesis' small-island columns (Table 4.9: objects and SD; Table 4.10: leaves, volume)."""
+    return (("objects_scanned", objects), ("objects_scanned_sd", sd),
+            ("leaves_visited", leaves), ("visited_volume", volume))  # fmt: skip
+
+
+def _obj_goal(t1, t2, t3, avg, spm) -> tuple[str, tuple[tuple[str, float], ...]]:
+    cols = (("time_to_goal_1", t1), ("time_to_goal_2", t2), ("time_to_goal_3", t3),
+            ("avg_time_to_goal", avg), ("avg_s_per_m", spm))  # fmt: skip
+    return ("obj-goal", tuple(c for c in cols if c[1] is not None))
+
+
+def _env_goal(t10, t20, t30, t100) -> tuple[str, tuple[tuple[str, float], ...]]:
+    cols = (("ttc_10", t10), ("ttc_20", t20), ("ttc_30", t30), ("ttc_100", t100))
+    return ("env-goal", tuple(c for c in cols if c[1] is not None))
+
 
 def _rows() -> dict[str, Row]:
+    both = ("obj-goal", "env-goal")
     rows = [
+        # Table 4.5 (mixed-focus agents) and the DARPA finalist tests of Tables 4.7 and 4.8.
         Row(
             "explorer-entropy-8",
             "explorer-entropy-8",
             "4.5",
             eval_steps=(1000, 5000),
-            thesis=(
-                ("episode_length_pct", 88),
-                ("objects_scanned", 1.96),
-                ("f1", 0.30),
-                ("visited_volume", 151),
-            ),
+            thesis=_mixed(88, 1.96, 0.30, 151),
+            darpa=both,
+            darpa_thesis=(_obj_goal(82, 106, 80, 89, 1), _env_goal(122, 332, 622, None)),
             note="the proposed method",
         ),
+        Row("explorer-entropy-4", "explorer-entropy-4", "4.5", thesis=_mixed(97, 0.54, 0.21, 310)),
+        Row("explorer-entropy-16", "explorer-entropy-16", "4.5", thesis=_mixed(95, 0.22, 0.05, 31)),
+        Row(
+            "explorer-entropy-8-nolinger",
+            "explorer-entropy-8-nolinger",
+            "4.5",
+            thesis=_mixed(96, 1.77, 0.24, 117),
+        ),
+        # Table 4.1 (voxel-aware object-focused agents).
         Row(
             "voxel-entropy++100-nospeed",
             "voxel-entropy++100-nospeed",
             "4.1",
             eval_steps=(1000, 5000),
-            thesis=(
-                ("episode_length_pct", 97),
-                ("objects_scanned", 2.10),
-                ("objects_scanned_sd", 0.20),
-            ),
+            thesis=_objects(97, 2.10, 0.20),
+            darpa=both,
+            darpa_thesis=(_obj_goal(105, 128, 81, 105, 2), _env_goal(None, None, None, None)),
             note="best object-focused agent of Table 4.1",
         ),
         Row(
             "voxel++100-nospeed",
             "voxel++100-nospeed",
             "4.1",
-            thesis=(
-                ("episode_length_pct", 98),
-                ("objects_scanned", 1.52),
-                ("objects_scanned_sd", 0.24),
-            ),
+            thesis=_objects(98, 1.52, 0.24),
+            darpa=("obj-goal",),
+            darpa_thesis=(_obj_goal(145, 187, 63, 132, 2),),
         ),
+        Row(
+            "voxel++100-nospeed-nolinger",
+            "voxel++100-nospeed-nolinger",
+            "4.1/4.12",
+            thesis=_objects(97, 1.73, 0.20),
+            note="Table 4.12 gives this PPO run 97 % length, 1.62 objects, 138.43 m^3",
+        ),
+        Row("voxel++025", "voxel++025", "4.1", thesis=_objects(94, 1.56, 0.22)),
+        Row(
+            "voxel++100",
+            "voxel++100",
+            "4.1",
+            note="with the min-speed penalty: the -nospeed claim's other arm (not in Table 4.1)",
+        ),
+        # Table 4.2 (rewarded for voxels, no voxel vision).
         Row(
             "blind-agent-voxel",
             "blind-agent-voxel",
             "4.2",
-            thesis=(
-                ("episode_length_pct", 99),
-                ("objects_scanned", 0.33),
-                ("objects_scanned_sd", 0.10),
-            ),
-            note="rewarded for voxels, sees nothing (Table 4.2)",
+            thesis=_objects(99, 0.33, 0.10),
+            note="rewarded for voxels, sees nothing",
         ),
+        Row("object-detector-pure", "object-detector-pure", "4.2", thesis=_objects(93, 0.94, 0.25)),
+        Row("shortest-path", "shortest-path", "4.2", thesis=_objects(97, 0.06, 0.04)),
+        # Table 4.3 (octree-aware) and Table 4.4 (exploration without octree knowledge).
         Row(
             "octree-4",
             "octree-4",
             "4.3",
-            thesis=(
-                ("episode_length_pct", 92),
-                ("leaves_visited", 87.16),
-                ("leaves_visited_pct", 2.18),
-                ("visited_volume", 348),
-            ),
+            thesis=_octree(92, 87.16, 2.18, 348),
+            darpa=("env-goal",),
+            darpa_thesis=(_env_goal(287, 690, None, None),),
         ),
+        Row(
+            "octree-16-constrained",
+            "octree-16-constrained",
+            "4.3",
+            thesis=_octree(100, 12.70, 20.32, 203),
+            darpa=("env-goal",),
+            darpa_thesis=(_env_goal(83, 387, 793, None),),
+        ),
+        Row(
+            "octree-16-constrained-pigeon",
+            "octree-16-constrained-pigeon",
+            "4.3/4.12",
+            thesis=_octree(100, 20.35, 32.56, 325),
+            note="Table 4.12 gives this PPO run 100 % length, 0.00 objects, 325.61 m^3",
+        ),
+        Row(
+            "blind-octree-explorer",
+            "blind-octree-explorer",
+            "4.4",
+            thesis=_octree(91, 86.40, 2.16, 345),
+        ),
+        Row(
+            "blind-octree-explorer-nospeed",
+            "blind-octree-explorer-nospeed",
+            "4.4",
+            thesis=_octree(95, 91.82, 2.30, 367),
+        ),
+        Row("pathak-4", "pathak-4", "4.4", thesis=_octree(90, 79.74, 1.99, 318)),
         Row(
             "random",
             "random",
@@ -140,6 +249,72 @@ def _rows() -> dict[str, Row]:
             ),
             note="uniform random actions (Tables 4.2 and 4.4 give 89 % and 100 % length)",
         ),
+        # Tables 4.9 and 4.10: the small island (its grid sensor reaches 8 m).
+        Row(
+            "small-voxel++100",
+            "voxel++100",
+            "4.9/4.10",
+            scene="island-small",
+            thesis=_small(9.42, 0.88, 30.42, 121),
+        ),
+        Row(
+            "small-voxel-entropy++100",
+            "voxel-entropy++100",
+            "4.9/4.10",
+            scene="island-small",
+            thesis=_small(9.04, 0.41, 32.36, 129),
+        ),
+        Row(
+            "small-voxel",
+            "voxel",
+            "4.9/4.10",
+            scene="island-small",
+            thesis=_small(3.03, 0.39, 35.58, 142),
+        ),
+        Row(
+            "small-octree-4",
+            "octree-4",
+            "4.9/4.10",
+            scene="island-small",
+            thesis=_small(0.00, 0.00, 71.27, 285),
+        ),
+        # Table 4.11: vision setups. The panoramic explorer-8 is explorer-entropy-8.
+        Row(
+            "explorer-8",
+            "explorer-8",
+            "4.11/4.12",
+            same_as="explorer-entropy-8",
+            thesis=_mixed(100, 1.96, 0.35, 151.04),
+            note="the same agent as explorer-entropy-8 (Table 4.12 gives it 86 % length)",
+        ),
+        Row(
+            "ev_smallcam.explorer-8",
+            "ev_smallcam.explorer-8",
+            "4.11",
+            thesis=_mixed(81, 0.00, 0.00, 278.32),
+            note="a 55-degree camera instead of 360",
+        ),
+        Row(
+            "ev_bigscanner.explorer-8",
+            "ev_bigscanner.explorer-8",
+            "4.11",
+            thesis=_mixed(94, 0.92, 0.28, 184.64),
+            note="a 360 x +-30 degree voxel scanner",
+        ),
+        # Table 4.12: the same agents trained with SAC at the same env-step budget.
+        Row("explorer-8-sac", "explorer-8-sac", "4.12", thesis=_mixed(63, 0.74, None, 104.04)),
+        Row(
+            "voxel++100-nospeed-nolinger-sac",
+            "voxel++100-nospeed-nolinger-sac",
+            "4.12",
+            thesis=_mixed(94, 0.09, None, 23.81),
+        ),
+        Row(
+            "octree-16-constrained-pigeon-sac",
+            "octree-16-constrained-pigeon-sac",
+            "4.12",
+            thesis=_mixed(100, 0.01, None, 123.23),
+        ),
     ]
     return {r.name: r for r in rows}
 
@@ -154,6 +329,7 @@ def add_ablation(base: str, name: str, note: str, train_args: tuple[str, ...] = 
     row = dataclasses.replace(
         b, name=name, seeds=1, eval_steps=(1000,), train_args=b.train_args + train_args,
         env_overrides=b.env_overrides + env_overrides, ablation_of=base, note=note, thesis=(),
+        darpa=(), darpa_thesis=(),
     )  # fmt: skip
     ROWS[name] = row
     return row
@@ -191,6 +367,41 @@ add_ablation(
     "ML-Agents' update count: a 10,240-sample buffer per update (2,930 updates in 30M steps)",
     train_args=("--buffer-size", "10240"),
 )
+
+
+def tables() -> list[str]:
+    """Every thesis table some row belongs to, in order."""
+    found = {t for r in ROWS.values() if not r.ablation_of for t in r.tables}
+    return sorted(found, key=lambda t: tuple(int(x) for x in t.split(".")))
+
+
+def select(names: list[str]) -> list[Row]:
+    """Rows by name or thesis table ("4.5": its rows; "ablations"; "all": every row), in the
+    order given, each once. Rows that only show another row's result (``same_as``) bring that
+    row instead.
+
+    Raises:
+        ValueError: an unknown name (listing the valid tables and rows).
+    """
+    out: dict[str, Row] = {}
+    for name in names:
+        if name == "all":
+            picked = list(ROWS.values())
+        elif name == "ablations":
+            picked = [r for r in ROWS.values() if r.ablation_of]
+        elif name in ROWS:
+            picked = [ROWS[name]]
+        elif name in tables():
+            picked = [r for r in ROWS.values() if name in r.tables and not r.ablation_of]
+        else:
+            raise ValueError(
+                f"unknown experiment row or table {name!r}; tables: {', '.join(tables())}, "
+                f"'ablations', 'all'; rows: see `python -m octovox_jax.experiments list`"
+            )
+        for r in picked:
+            r = ROWS[r.same_as] if r.same_as else r
+            out.setdefault(r.name, r)
+    return list(out.values())
 
 
 def get_row(name: str) -> Row:

@@ -193,6 +193,7 @@ def run_row(
     force: bool = False,
     log=print,
     eval_reserve_s: float = 0.0,
+    export_dir: Path | None = None,
 ) -> str:
     """Train, evaluate and record one row.
 
@@ -203,8 +204,10 @@ def run_row(
     Returns:
         "done", "partial", "skipped" or "interrupted" (no checkpoint to evaluate).
     """
-    from octovox_jax.experiments.evaluate import evaluate_row
+    from octovox_jax.experiments.evaluate import evaluate_darpa, evaluate_row
 
+    if row.same_as:
+        raise ValueError(f"row {row.name} shows row {row.same_as}'s result: run that row")
     out = result_path(row, results_dir)
     if is_done(row, results_dir) and not force:
         return "skipped"
@@ -216,7 +219,7 @@ def run_row(
     if row.baseline is None:
         train_deadline = None
         if deadline is not None:
-            train_deadline = deadline - eval_reserve_s * len(row.eval_steps)
+            train_deadline = deadline - eval_reserve_s * (len(row.eval_steps) + len(row.darpa))
         status = train_row(row, run_dir, train_deadline, log)
         shown = ["python", "train.py", *train_command(row, run_dir, resume=False)[2:]]
         cmds.append(shlex.join(shown))
@@ -224,6 +227,12 @@ def run_row(
             if not all(_has_checkpoint(d) for d in seed_dirs(row, run_dir)):
                 return "interrupted"
             partial = True
+        if export_dir is not None:
+            try:
+                for d in export_policies(row, run_dir, export_dir):
+                    log(f"  [{row.name}] exported the policy to {d}")
+            except (OSError, ValueError, KeyError) as e:  # the evaluation still runs
+                log(f"  [{row.name}] policy export failed: {e}")
         for s, d in enumerate(seed_dirs(row, run_dir)):
             p = _progress(d)
             recs = _records(d)
@@ -248,10 +257,23 @@ def run_row(
         objs = [s["objects_scanned"] for s in ev["per_seed"]]
         log(f"  [{row.name}] {steps} decisions: objects scanned per seed "
             + ", ".join(f"{o:.2f}" for o in objs) + f" ({ev['seconds']:.0f} s)")  # fmt: skip
+    darpa_results = {}
+    for test in row.darpa if row.baseline is None else ():
+        log(f"  [{row.name}] DARPA {test}: {row.seeds} seed(s) x {row.darpa_episodes} episodes")
+        res = evaluate_darpa(seed_dirs(row, run_dir), test, episodes=row.darpa_episodes,
+                             max_steps=row.darpa_steps)  # fmt: skip
+        res["summary"] = {
+            k: stats.mean_ci([s[k] for s in res["per_seed"] if s.get(k) is not None])
+            for k in res["per_seed"][0]
+        }
+        darpa_results[test] = res
+        log(f"  [{row.name}] DARPA {test} done ({res['seconds']:.0f} s)")
     cmds.append(
         f"python -m octovox_jax.experiments run {row.name}  # evaluation: {row.episodes} "
         f"episodes per seed at {', '.join(map(str, row.eval_steps))} decisions"
-    )
+        + (f"; DARPA {', '.join(row.darpa)}: {row.darpa_episodes} episodes per seed of "
+           f"{row.darpa_steps} decisions" if darpa_results else "")
+    )  # fmt: skip
     record = {
         "row": row.name,
         "agent": row.agent,
@@ -274,6 +296,8 @@ def run_row(
         "train": train,
         "eval": evals,
         "summary": summarize_row(row, evals, train),
+        "darpa": darpa_results,
+        "darpa_thesis": row.darpa_thesis_numbers,
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".json.tmp")
@@ -281,6 +305,43 @@ def run_row(
     os.replace(tmp, out)
     log(f"  [{row.name}] wrote {out}" + (" (partial: training was cut off)" if partial else ""))
     return "partial" if partial else "done"
+
+
+def export_policies(row: Row, run_dir: Path, dest: Path) -> list[Path]:
+    """Copy each seed's run folder into ``dest/<row>/`` with only what evaluation needs: the
+    run's JSON and metrics files and its newest checkpoint cut down to the actor's parameters
+    (about 1.2 MB a seed, against the full runner state's tens of MB). ``run --runs dest`` then
+    evaluates the row again without training it (its progress says finished).
+
+    Returns:
+        The exported seed folders.
+    """
+    import hashlib
+    import shutil
+
+    from octovox_jax.eval.policy import ACTOR_PREFIX
+    from octovox_jax.rl import checkpoint as ckpt_lib
+
+    out = []
+    for d in seed_dirs(row, run_dir):
+        target = Path(dest) / row.name / d.relative_to(run_dir)
+        target.mkdir(parents=True, exist_ok=True)
+        for f in d.iterdir():
+            if f.is_file() and f.suffix in (".json", ".jsonl", ".csv"):
+                shutil.copy2(f, target / f.name)
+        ckpt = ckpt_lib.latest_checkpoint(d)
+        meta = ckpt_lib.read_metadata(ckpt)
+        keep = {f"leaf_{i:05d}" for i, leaf in enumerate(meta["leaves"])
+                if leaf["path"].startswith(ACTOR_PREFIX)}  # fmt: skip
+        c_out = target / "checkpoints" / ckpt.name
+        c_out.mkdir(parents=True, exist_ok=True)
+        with np.load(ckpt / "state.npz") as npz:
+            np.savez(c_out / "state.npz", **{k: npz[k] for k in npz.files if k in keep})
+        meta["sha256"] = hashlib.sha256((c_out / "state.npz").read_bytes()).hexdigest()
+        meta.setdefault("metadata", {})["exported"] = "actor parameters only"
+        (c_out / "meta.json").write_text(json.dumps(meta, indent=1))
+        out.append(target)
+    return out
 
 
 def _json_default(x):

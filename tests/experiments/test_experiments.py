@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 from scipy import stats as sp_stats
@@ -86,7 +88,90 @@ def test_random_row_end_to_end(tmp_path, capsys):
         assert main(argv) == 0
         assert "done (result file exists)" in capsys.readouterr().out
         text = report.render(res)
-        assert "`random`" in text and "Table 4.2/4.4" in text
+        assert "`random`" in text and "## Thesis Table 4.4" in text
     finally:
         rows.ROWS["random"] = row
     assert runner.estimate_seconds(rows.ROWS["explorer-entropy-8"], res) != 0
+
+
+@pytest.mark.slow
+def test_trained_row_end_to_end(tmp_path, capsys):
+    """A trained row on the CPU at a toy budget: two seeds train in one program (train.py),
+    are evaluated in depth and in the DARPA obj-goal test, the result reaches the report, its
+    claims table and plot, and the row is skipped the next time."""
+    res, runs = tmp_path / "results", tmp_path / "runs"
+    base = rows.ROWS["explorer-entropy-8"]
+    toy = dataclasses.replace(
+        base, name="toy-ee8", scene="island-small", seeds=2, num_envs=8, total_steps=8 * 8 * 2,
+        train_args=("--rollout-length", "8", "--minibatch-size", "32", "--hidden-units", "16",
+                    "--num-layers", "1"),
+        env_overrides=(("num_layouts", 4),), eval_steps=(20,), episodes=2,
+        darpa=("obj-goal",), darpa_episodes=2, darpa_steps=20,
+    )  # fmt: skip
+    rows.ROWS["toy-ee8"] = toy
+    try:
+        argv = ["run", "toy-ee8", "--results", str(res), "--runs", str(runs)]
+        assert main([*argv, "--export-policies", str(tmp_path / "policies")]) == 0
+        r = json.loads((res / "toy-ee8.json").read_text())
+        # The exported policies load as runs, with the trained actor's very parameters.
+        from octovox_jax.eval import policy as policy_lib
+
+        for s in range(2):
+            full = policy_lib.load_run(runs / "toy-ee8" / f"seed-{s}")
+            cut = policy_lib.load_run(tmp_path / "policies" / "toy-ee8" / f"seed-{s}")
+            assert cut.agent == full.agent and cut.step == full.step
+            assert all(np.array_equal(a, b) for a, b in zip(
+                jax.tree_util.tree_leaves(full.actor_params),
+                jax.tree_util.tree_leaves(cut.actor_params), strict=True))  # fmt: skip
+            big = (runs / "toy-ee8" / f"seed-{s}" / "checkpoints").rglob("state.npz")
+            small = (tmp_path / "policies" / "toy-ee8" / f"seed-{s}").rglob("state.npz")
+            assert next(small).stat().st_size < max(p.stat().st_size for p in big)
+        assert [t["env_steps"] for t in r["train"]] == [128, 128]
+        assert len(r["eval"]["20"]["per_seed"]) == 2
+        d = r["darpa"]["obj-goal"]
+        assert len(d["per_seed"]) == 2 and d["max_steps"] == 20 and d["episodes"] == 2
+        # 20 decisions cannot reach a goal 30-50 m away: missing, never zero.
+        assert d["summary"]["time_to_goal_1"]["mean"] is None
+        assert d["summary"]["goals_reached"]["mean"] == 0.0
+        assert r["darpa_thesis"]["obj-goal"]["avg_time_to_goal"] == 89
+        capsys.readouterr()
+        assert main(argv) == 0
+        assert "done (result file exists)" in capsys.readouterr().out
+        out = report.write_report(res, tmp_path / "REPORT.md")
+        text = out.read_text()
+        assert "`toy-ee8`" in text and "## Thesis Table 4.7" in text
+        assert (tmp_path / "plots" / "table-4.5.png").stat().st_size > 1000
+    finally:
+        del rows.ROWS["toy-ee8"]
+
+
+def test_rows_select_by_table_and_name():
+    names = [r.name for r in rows.select(["4.11"])]
+    # explorer-8 shows explorer-entropy-8's result, so selecting it brings that row.
+    assert names == ["explorer-entropy-8", "ev_smallcam.explorer-8", "ev_bigscanner.explorer-8"]
+    assert [r.name for r in rows.select(["random", "4.2"])][0] == "random"
+    assert all(r.ablation_of for r in rows.select(["ablations"]))
+    with pytest.raises(ValueError, match="tables: 4.1, 4.2"):
+        rows.select(["4.99"])
+
+
+def test_claims_verdicts_from_results():
+    """A claim is held / not held / undecided from per-seed numbers (Welch interval)."""
+    from octovox_jax.experiments import claims
+
+    def res(name, objs):
+        return {"row": name, "eval": {"1000": {"per_seed": [{"objects_scanned": o} for o in objs]}}}
+
+    results = {"voxel++100-nospeed": res("voxel++100-nospeed", [1.5, 1.6, 1.4]),
+               "voxel++100": res("voxel++100", [0.2, 0.3, 0.25])}  # fmt: skip
+    c7 = next(c for c in claims.CLAIMS if c.key == "C7")
+    assert claims.compare(results, c7.comparisons[0])["verdict"] == "held"
+    results["voxel++100"] = res("voxel++100", [2.5, 2.6, 2.4])
+    assert claims.compare(results, c7.comparisons[0])["verdict"] == "not held"
+    results["voxel++100"] = res("voxel++100", [0.5, 2.6, 1.4])
+    assert claims.compare(results, c7.comparisons[0])["verdict"] == "undecided"
+    assert claims.combine(["held", "not yet tested"]) == "not yet tested"
+    assert claims.combine(["held", "undecided"]) == "undecided"
+    assert claims.combine(["held", "not held"]) == "not held"
+    results["voxel++100"] = {**res("voxel++100", [0.1, 0.1, 0.1]), "partial": True}
+    assert claims.compare(results, c7.comparisons[0])["verdict"] == "not yet tested"
