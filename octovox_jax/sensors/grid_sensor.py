@@ -288,25 +288,43 @@ def project_voxels(
     if levels < 1024:
         limit = (1 << _SEEN_BIT) // 1024
         raise ValueError(f"projected sampling needs K * V <= {limit}, got {n_key}")
-    vox = bank.vox_pos[layout]  # [K, V, 3]
     live = active & (bank.obj_class[layout] >= 0)  # [K]
     tol = cfg.depth_tolerance * bank.asset_pitch[bank.obj_asset[layout]]  # [K] metres
+    packed = accel.pack_index.shape[-1] > 0
+    if packed:
+        # The layout's real voxels only (RayAccel.pack_*), in flat (slot, voxel) order.
+        flat = accel.pack_index[layout]  # [N], -1: padding
+        safe = jnp.maximum(flat, 0)
+        slot = safe // n_vox
+        vox = accel.pack_pos[layout]  # [N, 3]
+        real = (flat >= 0) & live[slot]
+        tol_v = tol[slot]
+        seen_v = scanned.reshape(-1)[safe]
+    else:
+        vox = bank.vox_pos[layout]  # [K, V, 3]
+        real = bank.vox_valid[layout] & live[:, None]
+        tol_v = tol[:, None]
+        seen_v = scanned
     rx, ry, rz = vox[..., 0] - pos[0], vox[..., 1] - pos[1], vox[..., 2] - pos[2]
-    d = jnp.sqrt(rx * rx + ry * ry + rz * rz)  # [K, V]
+    d = jnp.sqrt(rx * rx + ry * ry + rz * rz)
     # Written out once: XLA CPU would otherwise redo the angle polynomials in each consumer.
     cell, d = materialize((_cell_of(rx, ry, rz, d, jnp.cos(yaw), jnp.sin(yaw), cfg), d))
     if cfg.backface_cos is not None:
         # A voxel whose outward normal faces away is behind its own object's surface; the centre
         # ray cannot tell when it misses a sub-cell object (docs/grid-sensor.md).
-        asset = bank.obj_asset[layout]
-        nrm = accel.asset_normal[asset]  # [K, V, 3] local frame
-        yaw_k = bank.obj_yaw[layout][:, None]
-        c_k, s_k = jnp.cos(yaw_k), jnp.sin(yaw_k)
-        facing = (
-            (c_k * nrm[..., 0] - s_k * nrm[..., 1]) * rx
-            + (s_k * nrm[..., 0] + c_k * nrm[..., 1]) * ry
-            + nrm[..., 2] * rz
-        )
+        if packed:
+            nrm = accel.pack_normal[layout]  # [N, 3] world frame
+            facing = nrm[..., 0] * rx + nrm[..., 1] * ry + nrm[..., 2] * rz
+        else:
+            asset = bank.obj_asset[layout]
+            nrm = accel.asset_normal[asset]  # [K, V, 3] local frame
+            yaw_k = bank.obj_yaw[layout][:, None]
+            c_k, s_k = jnp.cos(yaw_k), jnp.sin(yaw_k)
+            facing = (
+                (c_k * nrm[..., 0] - s_k * nrm[..., 1]) * rx
+                + (s_k * nrm[..., 0] + c_k * nrm[..., 1]) * ry
+                + nrm[..., 2] * rz
+            )
         # rel points from the sensor to the voxel: a voxel facing the sensor has facing < 0.
         front = facing <= cfg.backface_cos * d
     else:
@@ -314,14 +332,15 @@ def project_voxels(
     ok = (
         front
         & (cell >= 0)
-        & bank.vox_valid[layout]
-        & live[:, None]
+        & real
         & (d <= max_range)
-        & (d <= ray_dist[jnp.maximum(cell, 0)] + tol[:, None])
+        & (d <= ray_dist[jnp.maximum(cell, 0)] + tol_v)
     )
-    seen = scanned | (not cfg.voxel_channel)
+    seen = seen_v | (not cfg.voxel_channel)
     dq = jnp.minimum(jnp.floor(d * (levels / max_range)).astype(jnp.int32), levels - 1)
-    index = jnp.arange(n_key, dtype=jnp.int32).reshape(n_obj, n_vox)
+    # Ties in distance go to the lower flat index in both layouts (the packed order is the flat
+    # order), so the packed and padded projections pick the same voxel.
+    index = jnp.arange(d.size, dtype=jnp.int32).reshape(d.shape)
     key = (seen.astype(jnp.int32) << _SEEN_BIT) | (dq * n_key + index)
     key = jnp.where(ok, key, _NO_KEY).reshape(-1)
     n_cells = ray_dist.shape[0]
@@ -329,8 +348,9 @@ def project_voxels(
     best = jnp.full(n_cells, _NO_KEY, jnp.int32).at[dst].min(key, mode="drop")
     registered = best < _NO_KEY
     unscanned = best < (1 << _SEEN_BIT)
-    idx = jnp.where(registered, (best & ((1 << _SEEN_BIT) - 1)) % n_key, 0)
-    dist = d.reshape(-1)[idx]
+    at = jnp.where(registered, (best & ((1 << _SEEN_BIT) - 1)) % n_key, 0)
+    dist = d.reshape(-1)[at]
+    idx = jnp.maximum(flat[at], 0) if packed else at
     return registered, unscanned, idx // n_vox, idx % n_vox, dist
 
 

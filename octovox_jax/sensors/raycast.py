@@ -105,6 +105,12 @@ class RayAccel:
     asset_hi: jax.Array  # float32[A, 3] ... exclusive upper bounds
     asset_centre: jax.Array  # float32[A, V, 3] voxel centres in the object's local frame
     asset_normal: jax.Array  # float32[A, V, 3] outward unit normal per voxel (local frame; 0: none)
+    # Every layout's real voxels packed (the grid sensor's projection reads these instead of the
+    # padded [K, V] slots, about 45 % of which are padding), in increasing slot * V + voxel order;
+    # N = the most real voxels of any layout; pad entries have index -1. Empty (N = 0): unpacked.
+    pack_index: jax.Array  # int32[L, N] slot * V + voxel, -1 for padding
+    pack_pos: jax.Array  # float32[L, N, 3] world centre
+    pack_normal: jax.Array  # float32[L, N, 3] world outward normal (0: none)
     open_lo: tuple[int, int, int] = struct.field(pytree_node=False, default=(0, 0, 0))
     open_hi: tuple[int, int, int] = struct.field(pytree_node=False, default=(1, 1, 1))
 
@@ -218,11 +224,52 @@ def build_ray_accel(bank: SceneBank) -> RayAccel:
             np.asarray(bank.asset_origin)[a] + (cells + 0.5) * pitch
         )
     _check_voxels(bank, centre)
+    pack_index, pack_pos, pack_normal = _pack_voxels(bank, normal)
     return RayAccel(
         static_dist=jnp.asarray(static_dist), asset_dist=jnp.asarray(asset_dist),
         asset_lo=jnp.asarray(lo), asset_hi=jnp.asarray(hi), asset_centre=jnp.asarray(centre),
-        asset_normal=jnp.asarray(normal), open_lo=open_lo, open_hi=open_hi,
+        asset_normal=jnp.asarray(normal), pack_index=jnp.asarray(pack_index),
+        pack_pos=jnp.asarray(pack_pos), pack_normal=jnp.asarray(pack_normal),
+        open_lo=open_lo, open_hi=open_hi,
     )  # fmt: skip
+
+
+def _pack_voxels(bank: SceneBank, normal: np.ndarray):
+    """Each layout's real voxels (``vox_valid``) in slot-major order: flat index, world centre and
+    world outward normal (the asset normal turned by the object's yaw), padded to the largest
+    layout's count with index -1."""
+    valid = np.asarray(bank.vox_valid)  # [L, K, V]
+    n_lay, n_obj, n_vox = valid.shape
+    flat_valid = valid.reshape(n_lay, -1)
+    n = int(flat_valid.sum(1).max()) if flat_valid.size else 0
+    index = np.full((n_lay, n), -1, np.int32)
+    pos = np.zeros((n_lay, n, 3), np.float32)
+    nrm = np.zeros((n_lay, n, 3), np.float32)
+    vox_pos = np.asarray(bank.vox_pos).reshape(n_lay, -1, 3)
+    asset = np.asarray(bank.obj_asset)
+    yaw = np.asarray(bank.obj_yaw)
+    for lay in range(n_lay):
+        idx = np.flatnonzero(flat_valid[lay])
+        k, v = idx // n_vox, idx % n_vox
+        local = normal[np.maximum(asset[lay, k], 0), v]  # [n_l, 3]
+        c, s_ = np.cos(yaw[lay, k]), np.sin(yaw[lay, k])
+        index[lay, : idx.size] = idx
+        pos[lay, : idx.size] = vox_pos[lay, idx]
+        nrm[lay, : idx.size, 0] = c * local[:, 0] - s_ * local[:, 1]
+        nrm[lay, : idx.size, 1] = s_ * local[:, 0] + c * local[:, 1]
+        nrm[lay, : idx.size, 2] = local[:, 2]
+    return index, pos, nrm
+
+
+def unpacked(accel: RayAccel) -> RayAccel:
+    """``accel`` without the packed voxel tables (the grid sensor then projects the padded
+    [K, V] slots; same result, for tests and benchmarks)."""
+    n_lay = accel.pack_index.shape[0]
+    return accel.replace(
+        pack_index=jnp.zeros((n_lay, 0), jnp.int32),
+        pack_pos=jnp.zeros((n_lay, 0, 3), jnp.float32),
+        pack_normal=jnp.zeros((n_lay, 0, 3), jnp.float32),
+    )
 
 
 def _check_voxels(bank: SceneBank, centre: np.ndarray) -> None:

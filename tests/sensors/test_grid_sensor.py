@@ -170,3 +170,28 @@ def test_projected_sampling_adds_objects_without_changing_ray_hits(synth):
 def test_bad_sampling_is_a_clear_error():
     with pytest.raises(ValueError, match="centre, projected"):
         GridSensorConfig(sampling="subrays")
+
+
+def test_packed_projection_equals_the_padded_slots(island_large):
+    """The projection over each layout's packed real voxels (RayAccel.pack_*) reads exactly what
+    the padded [K, V] slots give: same cells, objects, voxels, distances, channels, for random
+    scanned masks and active subsets."""
+    from octovox_jax.sensors.raycast import unpacked
+
+    host, bank, accel = island_large
+    lay, pos, yaw, _, _ = _poses(host, seed=11, n=8)
+    rng = np.random.default_rng(4)
+    k, v = host.vox_valid.shape[1:]
+    scanned = rng.random((8, k, v)) < 0.4
+    active = rng.random((8, k)) < 0.7
+    assert accel.pack_index.shape[1] < k * v  # the padding is really dropped
+    cfg = dataclasses.replace(PROJ, ray=RayConfig())
+
+    def read(acc):
+        fn = jax.jit(jax.vmap(lambda *a: grid_sensor(bank, acc, *a, cfg)))
+        return fn(lay, pos, yaw, scanned, active)
+
+    a, b = read(accel), read(unpacked(accel))
+    for name in ("grid", "dist", "code", "obj", "vox"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)))
+    assert np.asarray(a.grid)[..., 3].sum() > 0  # objects are in view
