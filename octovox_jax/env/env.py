@@ -257,7 +257,18 @@ class OctovoxEnv(Env):
         return self._observe(core, jnp.zeros(()), jnp.zeros(()), jnp.zeros(()), {})
 
     def step(self, state: State, action: jax.Array) -> State:
-        """One decision (no auto-reset: see ``wrappers.AutoResetWrapper``)."""
+        """One decision (no auto-reset: see ``wrappers.AutoResetWrapper``).
+
+        Raises:
+            ValueError: at trace time, for an action that is not one env's f32[4].
+        """
+        shape = tuple(jnp.shape(action))
+        if shape != (self.action_size,):
+            batch = " (for a batch, jax.vmap(env.step))" if len(shape) > 1 else ""
+            raise ValueError(
+                f"action must have shape ({self.action_size},) (forward, lateral, vertical, yaw "
+                f"in [-1, 1]), got {shape}{batch}"
+            )
         core, reward, done, trunc, metrics = self._transition(state.pipeline_state, action)
         return self._observe(core, reward, done, trunc, metrics, state.info)
 

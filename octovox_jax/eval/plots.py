@@ -7,7 +7,10 @@ marked; for obj-goal a second panel shows the objects completed over time.
 ``map.png``: one episode (the rollout's trace episode) seen from above: the octree's leaf columns
 coloured by the best state any leaf in the column reached (unknown, seen, scan point, visited), the
 obstacles and walls, the objects' scanned (green) and unscanned (red) voxels, never-shown objects in
-grey, and the trajectory coloured by time from the spawn (star).
+grey, and the trajectory coloured by time from the spawn (star). Voxels that can never be scanned
+(the env marks them scanned from the start: pockets no line of sight reaches, voxels outside the
+voxel set) are drawn pale and left out of the percentages, as the env leaves them out of
+``voxels_scanned`` (``map_objects`` gives the numbers drawn).
 """
 
 from __future__ import annotations
@@ -79,8 +82,45 @@ def plot_coverage(result: dict, path: str | Path) -> Path:
     return path
 
 
+def map_objects(result: dict) -> list[dict]:
+    """The objects of the trace episode as ``map.png`` draws them: per object slot with a class,
+    ``number`` (slot + 1), ``label``, ``shown``, ``scanned`` and ``total`` (scannable voxels
+    only) and ``pct``."""
+    roll, env = result["_rollout"], result["_env"]
+    trace = roll.trace
+    layout = int(trace.layout)
+    bank = env.bank
+    cls = np.asarray(bank.obj_class[layout])
+    valid = np.asarray(bank.vox_valid[layout])
+    pre = np.asarray(env.unreachable[layout])
+    scanned = np.asarray(trace.scanned)
+    active = np.asarray(trace.active)
+    done = np.asarray(trace.done_objects)
+    reserve = np.asarray(env.reserve)
+    out = []
+    for k in np.flatnonzero(cls >= 0):
+        can = valid[k] & ~pre[k]
+        n_scanned, total = int((scanned[k] & can).sum()), int(can.sum())
+        pct = 100.0 * n_scanned / total if total else 0.0
+        out.append({
+            "slot": int(k), "number": int(k) + 1, "label": VOC_CLASSES[cls[k]],
+            "shown": bool(active[k] or done[k] or not reserve[k]),
+            "scanned": n_scanned, "total": total, "pct": pct,
+        })  # fmt: skip
+    return out
+
+
 def plot_map(result: dict, path: str | Path) -> Path:
     """Top-down map of the trace episode (see module docstring) as a PNG at ``path``."""
+    fig = map_figure(result)
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def map_figure(result: dict) -> plt.Figure:
+    """The figure of ``plot_map`` (not saved)."""
     roll, env = result["_rollout"], result["_env"]
     trace = roll.trace
     info = env.info
@@ -115,23 +155,27 @@ def plot_map(result: dict, path: str | Path) -> Path:
     ax.imshow(rgba.transpose(1, 0, 2), origin="lower", extent=(0, nx * p, 0, ny * p),
               interpolation="nearest", zorder=2)  # fmt: skip
 
-    # Objects: scanned voxels green, unscanned red, objects that never appeared grey.
-    cls = np.asarray(bank.obj_class[layout])
+    # Objects: scanned voxels green, unscanned red, never-scannable ones pale, objects that never
+    # appeared grey; the percentage is over the scannable voxels, as the env counts them.
     vox = np.asarray(bank.vox_pos[layout])
     valid = np.asarray(bank.vox_valid[layout])
+    pre = np.asarray(env.unreachable[layout])
     scanned = np.asarray(trace.scanned)
     active = np.asarray(trace.active)
     centre = np.asarray(env.obj_centre[layout])
     ms = float(np.clip(2400.0 / sx, 2.0, 40.0))  # marker area (pt^2): bigger in smaller scenes
-    for k in np.flatnonzero(cls >= 0):
-        v, sc = vox[k][valid[k]], scanned[k][valid[k]]
+    for obj in map_objects(result):
+        k = obj["slot"]
+        can = valid[k] & ~pre[k]
+        v, sc = vox[k][can], scanned[k][can]
+        never = vox[k][valid[k] & pre[k]]
+        ax.scatter(never[:, 0], never[:, 1], s=ms, color="#e5d8c8", marker="s", lw=0, zorder=3)
         if not active[k]:
             ax.scatter(v[:, 0], v[:, 1], s=ms, color="#999999", marker="s", lw=0, zorder=3)
         else:
             ax.scatter(v[~sc, 0], v[~sc, 1], s=ms, color="#d62728", marker="s", lw=0, zorder=3)
             ax.scatter(v[sc, 0], v[sc, 1], s=ms, color="#2ca02c", marker="s", lw=0, zorder=4)
-        frac = sc.mean() if sc.size else 0.0
-        ax.annotate(f"{k + 1}: {VOC_CLASSES[cls[k]]} {100 * frac:.0f}%", centre[k, :2],
+        ax.annotate(f"{obj['number']}: {obj['label']} {obj['pct']:.0f}%", centre[k, :2],
                     xytext=(7, 7), textcoords="offset points", fontsize=8, weight="bold",
                     zorder=6)  # fmt: skip
 
@@ -155,6 +199,7 @@ def plot_map(result: dict, path: str | Path) -> Path:
     handles += [
         Patch(color="#2ca02c", label="scanned voxels"),
         Patch(color="#d62728", label="unscanned voxels"),
+        Patch(color="#e5d8c8", label="voxels never scannable"),
         Patch(color="#999999", label="object never shown"),
         Patch(color=(0.35, 0.3, 0.25), label="obstacles"),
     ]
@@ -170,10 +215,7 @@ def plot_map(result: dict, path: str | Path) -> Path:
         fontsize=9,
     )
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def plot_result(result: dict, out_dir: str | Path) -> list[Path]:

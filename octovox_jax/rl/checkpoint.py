@@ -3,12 +3,15 @@
 Layout: ``<run_dir>/checkpoints/ckpt-<step:010d>/{state.npz, meta.json}``. A checkpoint is written
 into a temporary folder next to it and renamed into place, so a crash leaves either the old set or
 the new checkpoint, never half of one; the newest ``keep`` (5, ML-Agents' ``keep_checkpoints``) are
-kept. ``meta.json`` holds the step, the leaf paths, shapes and dtypes, the SHA-256 of
-``state.npz`` and free-form metadata (config, hyperparameters).
+kept, the older ones removed only once the new one is complete. ``meta.json`` holds the step, the
+leaf paths, shapes and dtypes, the SHA-256 of ``state.npz`` and free-form metadata (config,
+hyperparameters), in strict JSON (an infinite float is the string ``"inf"``). Temporary folders
+left by a killed writer are removed by the next save (``remove_orphans``).
 
 Loading checks all of it against a *target* pytree of the expected structure (e.g. a freshly
 initialized runner state, or its ``jax.eval_shape``) and raises ``CheckpointError`` with a one-line
 message for a missing, corrupt or mismatched checkpoint; it never falls back to a fresh start.
+``latest_intact_checkpoint`` skips corrupt newest checkpoints for an older intact one and says so.
 Leaves come back with the target's sharding when it has one, so a data-parallel run resumes onto
 its devices. In a multi-host run every process must call ``save_checkpoint`` (arrays are gathered
 collectively) and process 0 writes.
@@ -18,11 +21,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import re
 import shutil
+import sys
 import time
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +38,7 @@ import numpy as np
 
 PyTree = Any
 _NAME = re.compile(r"^ckpt-(\d{10})$")
+_ORPHAN = re.compile(r"^(\.tmp|\.stale)-\d{10}-(?:(\d+)-)?\d+$")
 _STATE = "state.npz"
 _META = "meta.json"
 FORMAT_VERSION = 1
@@ -54,12 +61,93 @@ def list_checkpoints(run_dir: str | os.PathLike) -> list[Path]:
     return sorted(found, key=lambda p: int(_NAME.match(p.name).group(1)))
 
 
-def latest_checkpoint(run_dir: str | os.PathLike) -> Path:
-    """The newest checkpoint of ``run_dir``; ``CheckpointError`` when there is none."""
+def latest_checkpoint(
+    run_dir: str | os.PathLike, notice: Callable[[str], None] | None = None
+) -> Path:
+    """The newest intact checkpoint of ``run_dir`` (``latest_intact_checkpoint``)."""
+    return latest_intact_checkpoint(run_dir, notice)
+
+
+def latest_intact_checkpoint(
+    run_dir: str | os.PathLike, notice: Callable[[str], None] | None = None
+) -> Path:
+    """The newest checkpoint of ``run_dir`` that passes ``verify_checkpoint``.
+
+    Corrupt newer ones are skipped (and reported through ``notice``, default stderr).
+
+    Raises:
+        CheckpointError: no checkpoint, or none intact (the newest one's error, naming them all).
+    """
     found = list_checkpoints(run_dir)
     if not found:
         raise CheckpointError(f"no checkpoint under {checkpoint_dir(run_dir)}")
-    return found[-1]
+    errors = []
+    for path in reversed(found):
+        try:
+            verify_checkpoint(path)
+        except CheckpointError as e:
+            errors.append(str(e))
+            continue
+        if errors:
+            say = notice or (lambda m: print(m, file=sys.stderr))
+            say(f"note: skipped {len(errors)} corrupt checkpoint(s) ({errors[0]}); using {path}")
+        return path
+    raise CheckpointError(f"{errors[0]}; no older checkpoint under {checkpoint_dir(run_dir)} is "
+                          "intact either")  # fmt: skip
+
+
+def strict_json(x: Any) -> Any:
+    """``x`` with every non-finite float as a string (``"inf"``, ``"-inf"``, ``"nan"``), so that
+    ``json.dumps(..., allow_nan=False)`` writes strict JSON; ``float()`` reads them back."""
+    if isinstance(x, dict):
+        return {k: strict_json(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [strict_json(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return repr(x)
+    return x
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_orphans(run_dir: str | os.PathLike) -> list[Path]:
+    """Remove the ``.tmp-*``/``.stale-*`` folders of writers that are no longer running (a killed
+    save); returns the folders removed."""
+    root = checkpoint_dir(run_dir)
+    if not root.is_dir():
+        return []
+    removed = []
+    for p in root.iterdir():
+        m = _ORPHAN.match(p.name)
+        if m is None:
+            continue
+        pid = int(m.group(2)) if m.group(2) else None
+        if pid is not None and pid != os.getpid() and _pid_alive(pid):
+            continue  # another live process is writing it
+        if pid == os.getpid() and m.group(1) == ".tmp":
+            continue  # ours, in progress
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
+def state_nbytes(state: PyTree) -> int:
+    """Bytes of the arrays of ``state`` (arrays or ``jax.ShapeDtypeStruct``): a checkpoint's size
+    on disk, less a few kilobytes of headers and metadata."""
+    total = 0
+    for leaf in jax.tree_util.tree_leaves(state):
+        if _is_key(leaf):
+            leaf = jax.eval_shape(jax.random.key_data, leaf)
+        total += int(np.prod(leaf.shape, dtype=np.int64)) * np.dtype(leaf.dtype).itemsize
+    return total
 
 
 def _is_key(x: Any) -> bool:
@@ -118,6 +206,7 @@ def save_checkpoint(
     if jax.process_index() != 0:
         return final
     root.mkdir(parents=True, exist_ok=True)
+    remove_orphans(run_dir)
     tmp = root / f".tmp-{step:010d}-{os.getpid()}-{time.time_ns()}"
     tmp.mkdir()
     try:
@@ -139,15 +228,15 @@ def save_checkpoint(
                 }
                 for (path, leaf), a in zip(leaves_with_paths, arrays, strict=True)
             ],
-            "metadata": metadata or {},
+            "metadata": strict_json(metadata or {}),
         }
         with open(tmp / _META, "w") as f:
-            json.dump(meta, f, indent=1)
+            json.dump(meta, f, indent=1, allow_nan=False)
             f.flush()
             os.fsync(f.fileno())
         if final.exists():
             # Re-saving a step: move the old one aside first, a directory rename must not clobber.
-            stale = root / f".stale-{step:010d}-{time.time_ns()}"
+            stale = root / f".stale-{step:010d}-{os.getpid()}-{time.time_ns()}"
             os.rename(final, stale)
             shutil.rmtree(stale)
         os.rename(tmp, final)

@@ -5,21 +5,27 @@
 (``PPOTrainer.chunk_fn``; compile time is reported apart from training time) and calls it from the
 host until ``--total-steps`` env steps (summed over envs) are done.
 
-Checks first, compiles later: every bad input (unknown agent, scene or override; ``--num-envs``
-outside [1, 1,000,000] or not divisible by the devices; a non-positive budget; a ``--resume``
-without a usable checkpoint; a run directory that already holds a run, without ``--resume``) is a
-one-line ``error: ...`` on stderr and exit status 2 before anything is compiled. Agents without a
+Checks first, compiles later: every bad input (unknown agent, with a "did you mean", scene or
+override; ``--num-envs`` outside [1, 1,000,000] or not divisible by the devices; a non-positive
+budget; a ``--resume`` without a usable checkpoint; a run directory that already holds a run,
+without ``--resume``; an ``--out`` that cannot be written; too little free space for a checkpoint
+and the logs) is a one-line ``error: ...`` on stderr and exit status 2 before anything is
+compiled. A write that fails during training (a full disk) stops it with one line naming the
+checkpoint kept (exit status 1); the newest checkpoint is only removed once a newer one is
+complete. ``--scene`` also takes a path to a descriptor ``.json``. Agents without a
 learned policy (``random``, scripted) point to ``eval.py --agent``; ``-sac`` agents train with
 ``rl.sac``.
 
 Run directory (``--out``, default ``runs/<agent>-<scene>-s<seed>``)::
 
     config.json        arguments, observation sizes, PPO config and hyperparameters, the env's
-                       full static config and reward constants, versions (rewritten per start)
+                       full static config and reward constants, versions (rewritten per start;
+                       strict JSON: an infinite float is the string "inf")
     metrics.jsonl      one JSON object per update (``update``, ``env_steps``, every metric)
     metrics.csv        the same as a table (empty cells where an update finished no episode)
     progress.json      the latest progress: steps, steps/s, ETA, compile and training seconds,
-                       peak RSS, status (running, finished, interrupted)
+                       peak RSS, pid, status (compiling, running, finished, stopped,
+                       interrupted, failed)
     tb/                TensorBoard scalars (x axis: env steps, as ML-Agents)
     checkpoints/       ckpt-<update>/{state.npz, meta.json}, the newest ``--keep-checkpoints``
 
@@ -30,22 +36,31 @@ every other tool read it like a single run; the console line shows the mean over
 seed's numbers match its single-seed run only to float rounding (batched matmuls sum in another
 order), not bitwise.
 
-Resume (``--resume``): the newest checkpoint (with several seeds, the newest update that every
-seed directory holds) is checked (files, checksum, structure) before compiling and training goes
-on from it; ``metrics.jsonl``/``metrics.csv`` are cut back to that update so nothing is logged
-twice (TensorBoard event files cannot be cut: a crash between a log and the next checkpoint shows
-those updates twice there). The static config must match the checkpoint's except for
+Resume (``--resume``): the arguments come from the run's ``config.json`` (``train.py --out RUN
+--resume`` alone continues it); given ones in ``RESUME_MAY_CHANGE`` (the budget, checkpointing,
+devices, hyperparameters) replace the saved ones and are printed, others that differ are refused.
+The newest intact checkpoint (with several seeds, the newest update that every seed directory holds
+intact; a corrupt newer one is skipped with a note) is checked (files, checksum, structure) before
+compiling and training goes on from it; a run with a ``config.json`` but no checkpoint yet starts
+over from update 0; ``metrics.jsonl``/``metrics.csv`` are cut back to that update so nothing is
+logged twice (TensorBoard event files cannot be cut: a crash between a log and the next checkpoint
+shows those updates twice there). The static config must match the checkpoint's except for
 ``total_steps``: resuming with a larger ``--total-steps`` extends a finished run. The linear
 schedules (lr, beta, epsilon) are functions of the env-step count and the *current* budget, as
 ML-Agents' ``DecayedValue`` with a raised ``max_steps``: on extension the learning rate jumps from
-its floor back to ``lr0 x (1 - steps_done / new_total)`` and decays linearly to the floor at the
-new budget. Hyperparameters (traced) may change on resume; the change is printed. Stopping a run
+its floor back to ``lr0 x (1 - steps_done / new_total)`` and decays linearly to the floor at the new
+budget. Hyperparameters (traced) may change on resume; the change is printed. Stopping a run
 (``--stop-after-updates`` or Ctrl-C) and resuming it with the same arguments ends with bitwise the
 same parameters as the uninterrupted run.
 
-Ctrl-C (SIGINT): the loop stops waiting for the running chunk, writes a checkpoint of the last
-completed update, closes the logs and exits with status 130 (the abandoned chunk's work is lost;
-with ``--chunk-updates 1``, the default, at most one update). A second Ctrl-C aborts at once.
+Ctrl-C (SIGINT) or SIGTERM (a scheduler's pre-emption): the loop stops waiting for the running
+chunk, writes a checkpoint of the last completed update, marks ``progress.json`` ``interrupted``,
+closes the logs and exits with status 130 (SIGINT) or 143 (SIGTERM); the abandoned chunk's work is
+lost (with ``--chunk-updates 1``, the default, at most one update). A second one aborts at once.
+After a SIGKILL, the next start removes the temporary checkpoint folders and a torn last log line
+it left and says that the previous run ended without closing. Phases are printed while waiting
+("building env", "compiling the update"); on a terminal a rewritten line shows how long the
+running update has taken.
 
 ``--agent toy-pointmass`` trains the trainer's own toy env. ``python -m octovox_jax.rl.cli`` runs
 this file directly.
@@ -55,12 +70,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import difflib
 import functools
 import json
 import math
 import os
 import platform
 import resource
+import shutil
 import signal
 import subprocess
 import sys
@@ -83,11 +100,21 @@ from octovox_jax.rl.checkpoint import (
     list_checkpoints,
     load_checkpoint,
     read_metadata,
+    remove_orphans,
     save_checkpoint,
+    state_nbytes,
+    strict_json,
     verify_checkpoint,
 )
 from octovox_jax.rl.icm import ICMConfig
-from octovox_jax.rl.logger import MetricsLogger, per_update_rows, progress_line
+from octovox_jax.rl.logger import (
+    COLUMNS_LEGEND,
+    LogError,
+    MetricsLogger,
+    format_duration,
+    per_update_rows,
+    progress_line,
+)
 from octovox_jax.rl.networks import ENCODER_TYPES, NetworkConfig
 from octovox_jax.rl.parallel import init_distributed, make_data_mesh
 from octovox_jax.rl.ppo import PPOConfig, PPOHParams, PPOTrainer, RunnerState
@@ -100,6 +127,9 @@ MAX_NUM_SEEDS = 1024
 REWARD_PROFILES = ("thesis", "unity")  # env.config.REWARD_PROFILES (checked by the env as well)
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
+EXIT_TERMINATED = 143  # 128 + SIGTERM (a scheduler's pre-emption), after the same checkpoint
+EXIT_WRITE_ERROR = 1  # a write failed during training (disk full, ...); what was kept is said
+LOG_BYTES_PER_UPDATE = 16_384  # free space kept for each update's log rows (JSON, CSV, TensorBoard)
 TRAINERS = ("ppo", "sac")  # the algorithms this command line trains (env.agents.TRAINERS)
 POLL_S = 0.05  # how often the host loop looks for a finished chunk or a Ctrl-C
 
@@ -237,6 +267,106 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
     return TrainArgs(**vars(build_parser().parse_args(argv)))
+
+
+# What ``--resume`` may change from the run's ``config.json``: the budget, when to stop and to
+# checkpoint, the devices and the traced hyperparameters (each change is printed). Everything else
+# sets the shapes of the state or the env and is refused with both values named.
+RESUME_MAY_CHANGE = (
+    "total_steps", "stop_after_updates", "checkpoint_every", "checkpoint_minutes",
+    "keep_checkpoints", "chunk_updates", "devices", "tensorboard", "learning_rate", "beta",
+    "epsilon", "lambd", "gamma", "extrinsic_strength", "max_grad_norm", "icm_strength", "tau",
+    "init_entcoef",
+)  # fmt: skip
+
+
+def given_args(argv: Sequence[str] | None = None) -> dict:
+    """The arguments given on the command line (not their defaults), parsed."""
+    parser = build_parser()
+    for action in parser._actions:
+        if action.dest != "help":
+            action.default = argparse.SUPPRESS
+    return vars(parser.parse_args(argv))
+
+
+def saved_config_file(run_dir: Path) -> Path | None:
+    """The ``config.json`` of a run (of its first seed directory for a multi-seed run)."""
+    if (run_dir / "config.json").is_file():
+        return run_dir / "config.json"
+    seeds = sorted(run_dir.glob("seed-*/config.json"), key=lambda p: p.parent.name)
+    return seeds[0] if seeds else None
+
+
+def _read_json(path: Path, what: str) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"{what}: unreadable {path} ({e})") from e
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{what}: {path} does not hold a JSON object")
+    return data
+
+
+def _coerce(value, kind):
+    """A ``config.json`` value as the field's type (``"inf"`` -> ``inf`` for floats)."""
+    if value is not None and (kind is float or kind == (float | None)):
+        return float(value)
+    return value
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _show(value) -> str:
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    return "none" if value is None else str(value)
+
+
+def resume_args(
+    args: TrainArgs, argv: Sequence[str] | None = None, log: Callable[[str], None] = print
+) -> TrainArgs:
+    """``--resume``: the run's arguments from its ``config.json``, with the ones given now.
+
+    ``train.py --out RUN --resume`` alone continues the run as it was started. Given arguments
+    in ``RESUME_MAY_CHANGE`` replace the saved ones (each change is printed); others that differ
+    are refused. Without a ``config.json`` (a run of an older version) ``args`` are returned.
+
+    Raises:
+        UsageError: a given argument that cannot change on resume (both values named).
+        CheckpointError: an unreadable ``config.json``.
+    """
+    root = run_dir_for(args)
+    path = saved_config_file(root)
+    if path is None:
+        return args
+    saved = _read_json(path, "--resume").get("args")
+    if not isinstance(saved, dict):
+        raise CheckpointError(f"--resume: {path} holds no 'args'")
+    given = given_args(argv)
+    hints = typing.get_type_hints(TrainArgs)
+    merged = {}
+    for f in dataclasses.fields(TrainArgs):
+        merged[f.name] = _coerce(saved[f.name], hints[f.name]) if f.name in saved else f.default
+    refused, changed = [], []
+    for name, value in given.items():
+        if name in ("resume", "out") or value == merged[name]:
+            continue
+        if name in RESUME_MAY_CHANGE:
+            changed.append(f"{_flag(name)} {_show(merged[name])} -> {_show(value)}")
+        else:
+            refused.append(f"{_flag(name)} {_show(value)} (the run has {_show(merged[name])})")
+        merged[name] = value
+    if refused:
+        raise UsageError(
+            f"--resume: {'; '.join(refused)}: these cannot change on resume ({path} has the "
+            f"run's); drop them to continue the run, or train into a new --out"
+        )
+    merged.update(resume=True, out=args.out)
+    if changed:
+        log(f"resume: {', '.join(changed)} (the rest as in {path})")
+    return TrainArgs(**merged)
 
 
 def env_overrides(args: TrainArgs) -> dict:
@@ -396,7 +526,10 @@ def seeds_of(args: TrainArgs) -> list[int]:
 
 def run_dir_for(args: TrainArgs) -> Path:
     """The ``--out`` folder (with several seeds, the parent of the per-seed run directories)."""
-    return Path(args.out) if args.out else Path("runs") / f"{args.agent}-{args.scene}-s{args.seed}"
+    if args.out:
+        return Path(args.out)
+    scene = Path(args.scene).stem  # a scene given as a file: its name
+    return Path("runs") / f"{args.agent}-{scene}-s{args.seed}"
 
 
 def run_dirs_for(args: TrainArgs) -> list[Path]:
@@ -435,15 +568,30 @@ def _config_diff(saved: dict, now: dict, ignore: tuple[str, ...] = ("total_steps
     return out
 
 
-def find_resume_checkpoints(args: TrainArgs, description: dict) -> list[Path]:
+def _starts_over(args: TrainArgs) -> bool:
+    """``--resume`` of a run that wrote its config but no checkpoint yet (killed early): it starts
+    over from update 0."""
+    dirs = run_dirs_for(args)
+    return not any(list_checkpoints(d) for d in dirs) and all(
+        (d / "config.json").is_file() for d in dirs
+    )
+
+
+def find_resume_checkpoints(
+    args: TrainArgs, description: dict, notice: Callable[[str], None] = print
+) -> list[Path]:
     """The checkpoint of every seed directory to resume from, checked without loading arrays.
 
-    With several seeds this is the newest update that every seed directory holds.
+    With several seeds this is the newest update that every seed directory holds intact (a
+    corrupt newer one is skipped, and ``notice`` says so). Empty for a run that has a
+    ``config.json`` but no checkpoint yet: it starts over.
 
     Raises:
         CheckpointError: no checkpoint, a corrupt one, or one of another configuration or run.
     """
     dirs = run_dirs_for(args)
+    if _starts_over(args):
+        return []
     steps = None
     for d in dirs:
         found = {int(p.name.split("-")[1]) for p in list_checkpoints(d)}
@@ -454,12 +602,27 @@ def find_resume_checkpoints(args: TrainArgs, description: dict) -> list[Path]:
         raise CheckpointError(
             f"--resume: the seed directories under {run_dir_for(args)} share no checkpoint update"
         )
-    paths = [d / "checkpoints" / f"ckpt-{max(steps):010d}" for d in dirs]
-    now = _jsonable(description["config"])
+    paths, errors = None, []
+    for step in sorted(steps, reverse=True):  # the newest update intact in every seed directory
+        candidate = [d / "checkpoints" / f"ckpt-{step:010d}" for d in dirs]
+        try:
+            for path in candidate:
+                verify_checkpoint(path)
+        except CheckpointError as e:
+            errors.append(str(e))
+            continue
+        paths = candidate
+        break
+    if paths is None:
+        raise CheckpointError(errors[0] + ("; no older checkpoint is intact either"
+                                           if len(errors) > 1 else ""))  # fmt: skip
+    if errors:
+        notice(f"note: skipped {len(errors)} corrupt checkpoint(s) ({errors[0]}); resuming from "
+               f"{paths[0].name}")  # fmt: skip
+    now = strict_json(_jsonable(description["config"]))
     for path in paths:
-        verify_checkpoint(path)
         saved = read_metadata(path).get("metadata", {})
-        diff = _config_diff(saved.get("config", {}), now)
+        diff = _config_diff(strict_json(saved.get("config", {})), now)
         if diff:
             raise CheckpointError(
                 f"checkpoint {path} was written with another config ({', '.join(diff[:6])} "
@@ -468,10 +631,7 @@ def find_resume_checkpoints(args: TrainArgs, description: dict) -> list[Path]:
     saved_args = {}
     config_file = dirs[0] / "config.json"
     if config_file.is_file():
-        try:
-            saved_args = json.loads(config_file.read_text()).get("args", {})
-        except json.JSONDecodeError as e:
-            raise CheckpointError(f"--resume: unreadable {config_file} ({e})") from e
+        saved_args = _read_json(config_file, "--resume").get("args", {})
     now_args = {**dataclasses.asdict(args), "env_overrides": env_overrides(args)}
     changed = [k for k in _RESUME_ARGS if k in saved_args and saved_args[k] != now_args[k]]
     if changed:
@@ -489,10 +649,19 @@ def check_fresh_run_dirs(args: TrainArgs) -> None:
     root = run_dir_for(args)
     for d in [root, *run_dirs_for(args)]:
         if d.exists() and (not d.is_dir() or any(d.iterdir())):
-            what = "checkpoints" if list_checkpoints(d) else "files"
-            raise FileExistsError(
-                f"{d} already holds {what}: pass --resume to continue it, or a new --out"
-            )
+            break
+    else:
+        return
+    if any(list_checkpoints(x) for x in run_dirs_for(args)):
+        raise FileExistsError(
+            f"{d} already holds checkpoints: pass --resume to continue it, or a new --out"
+        )
+    if _starts_over(args):
+        raise FileExistsError(
+            f"{d} holds a run without a checkpoint (stopped before its first one): pass --resume "
+            "to start it over from update 0, or a new --out"
+        )
+    raise FileExistsError(f"{d} already holds files: pass --resume to continue it, or a new --out")
 
 
 @functools.lru_cache(maxsize=4)
@@ -550,7 +719,7 @@ def _write_config(path: Path, args: TrainArgs, seed: int, env: Env, description:
         **extra,
     }
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_jsonable(record), indent=1))
+    tmp.write_text(json.dumps(strict_json(_jsonable(record)), indent=1, allow_nan=False))
     os.replace(tmp, path)
 
 
@@ -571,30 +740,146 @@ def _ready(tree) -> bool:
     return all(x.is_ready() for x in jax.tree_util.tree_leaves(tree) if isinstance(x, jax.Array))
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 class StopFlag:
-    """Set by the first SIGINT (the loop then checkpoints and returns); a second one aborts."""
+    """Set by the first SIGINT or SIGTERM (the loop then checkpoints the last finished update and
+    returns); a second one aborts. ``signum`` is the first signal's number."""
 
     def __init__(self):
         self.event = threading.Event()
-        self._previous = None
+        self.signum: int | None = None
+        self._previous: dict[int, typing.Any] = {}
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+            for sig in STOP_SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
         return self
 
     def __exit__(self, *exc):
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous.clear()
 
     def _handle(self, signum, frame):
         if self.event.is_set():
             raise KeyboardInterrupt
+        self.signum = signum
         self.event.set()
-        print("\ninterrupted: writing a checkpoint (Ctrl-C again to abort)", file=sys.stderr)
+        if signum == signal.SIGINT:
+            print("\ninterrupted: writing a checkpoint (Ctrl-C again to abort)", file=sys.stderr)
+        else:
+            print(f"\n{signal.Signals(signum).name} received: writing a checkpoint of the last "
+                  "finished update", file=sys.stderr)  # fmt: skip
 
     def is_set(self) -> bool:
         return self.event.is_set()
+
+
+class AbortOnSignal:
+    """Until training starts, SIGTERM aborts as Ctrl-C does (there is nothing to checkpoint)."""
+
+    def __enter__(self):
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGTERM, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGTERM, self._previous)
+
+    @staticmethod
+    def _handle(signum, frame):
+        raise KeyboardInterrupt
+
+
+class RunWriteError(RuntimeError):
+    """Writing a run's files failed during training (one line saying what was kept)."""
+
+
+def _write_failure(e: OSError, what: str, update: int, dirs: list[Path]) -> RunWriteError:
+    kept = [list_checkpoints(d) for d in dirs]
+    if all(kept):
+        step = min(int(k[-1].name.split("-")[1]) for k in kept)
+        saved = f"kept: the checkpoint of update {step} in {dirs[0] / 'checkpoints'}"
+        saved += f" (continue with --resume once the problem is fixed; updates after {step} lost)"
+    else:
+        saved = "no checkpoint was kept: the run starts over with --resume"
+    reason = e.strerror or str(e)
+    where = f" ({e.filename})" if e.filename else ""
+    return RunWriteError(f"could not write {what} at update {update}: {reason}{where}; {saved}")
+
+
+def check_writable(path: Path) -> None:
+    """``path`` (or its nearest existing parent) accepts new files; a probe file is created and
+    removed there.
+
+    Raises:
+        UsageError: it does not (read-only, no permission, not a folder).
+    """
+    probe_dir = path
+    while not probe_dir.exists() and probe_dir != probe_dir.parent:
+        probe_dir = probe_dir.parent
+    if not probe_dir.is_dir():
+        raise UsageError(f"--out {path}: {probe_dir} is not a folder")
+    import tempfile
+
+    try:
+        fd, name = tempfile.mkstemp(prefix=".octovox-write-test-", dir=probe_dir)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as e:
+        raise UsageError(
+            f"--out {path}: cannot write into {probe_dir} ({e.strerror or e}): choose a writable "
+            "folder with --out"
+        ) from e
+
+
+def check_free_space(dirs: list[Path], checkpoint_bytes: int, updates: int) -> None:
+    """Free space for one more checkpoint per run directory (the newest one is kept until the
+    next is complete) and the remaining updates' log rows, before anything compiles.
+
+    Raises:
+        UsageError: less is free (both sizes named).
+    """
+    need = len(dirs) * (checkpoint_bytes + updates * LOG_BYTES_PER_UPDATE) + (1 << 20)
+    probe = dirs[0]
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    if free < need:
+        raise UsageError(
+            f"{probe} has {free / 2**20:,.1f} MiB free; this run needs about {need / 2**20:,.1f} "
+            f"MiB ({len(dirs)} x a {checkpoint_bytes / 2**20:,.1f} MiB checkpoint and logs): free "
+            "space or choose another --out"
+        )
+
+
+class _Ticker:
+    """On a terminal, a rewritten line with the running update's elapsed time; nowhere else."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self._shown = False
+        self._last = 0.0
+
+    def show(self, text: str) -> None:
+        if not self.enabled or time.monotonic() - self._last < 1.0:
+            return
+        self._last = time.monotonic()
+        sys.stdout.write("\r\033[K" + text)
+        sys.stdout.flush()
+        self._shown = True
+
+    def clear(self) -> None:
+        if self._shown:
+            sys.stdout.write("\r\033[K")
+            sys.stdout.flush()
+            self._shown = False
+            self._last = 0.0
 
 
 @dataclasses.dataclass
@@ -608,6 +893,7 @@ class TrainResult:
     train_s: float  # wall time of the update chunks in this invocation
     steps_per_s: float  # env steps per second of training (all seeds), compile excluded
     run_dirs: list[Path]
+    signum: int | None = None  # the signal that stopped the run (SIGINT, SIGTERM), if any
 
 
 def _placement(trainer: PPOTrainer, shapes: RunnerState, seeds: bool) -> RunnerState:
@@ -679,23 +965,30 @@ def run_training(
     seeds = seeds_of(args)
     multi = args.num_seeds > 1
     if args.resume:
-        paths = find_resume_checkpoints(args, description)
+        paths = find_resume_checkpoints(args, description, notice=log)
     else:
         check_fresh_run_dirs(args)
     stop = stop or threading.Event()
+    lead = jax.process_index() == 0  # one process writes the run's files
 
     trainer = _trainer(env, cfg, num_devices)
+    if lead:
+        shapes = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+        check_free_space(dirs, state_nbytes(shapes), cfg.num_updates)
     hp = hp.as_arrays()
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     t0 = time.perf_counter()
-    if args.resume:
+    if args.resume and paths:
         runner = _restore(trainer, paths, keys)
         saved_hp = read_metadata(paths[0]).get("metadata", {}).get("hparams", {})
-        changed = [f"{k} {saved_hp[k]:g} -> {v:g}" for k, v in description["hparams"].items()
-                   if k in saved_hp and saved_hp[k] != v]  # fmt: skip
+        changed = [f"{k} {float(saved_hp[k]):g} -> {v:g}"
+                   for k, v in description["hparams"].items()
+                   if k in saved_hp and float(saved_hp[k]) != v]  # fmt: skip
         log(f"resumed {run_dir_for(args)} at update {int(_host(runner.update_step).max())}"
             + (f" (hyperparameters changed: {', '.join(changed)})" if changed else ""))  # fmt: skip
     else:
+        if args.resume:
+            log(f"{run_dir_for(args)} has no checkpoint yet: starting it over from update 0")
         runner = trainer.seeds_init_fn(keys) if multi else trainer.init_fn(keys[0])
         jax.block_until_ready(runner)
     t_init = time.perf_counter() - t0
@@ -705,18 +998,31 @@ def run_training(
     if args.stop_after_updates is not None:
         end = min(end, done + args.stop_after_updates)
 
-    lead = jax.process_index() == 0  # one process writes the run's files
     loggers = []
-    for d, s in zip(dirs, seeds, strict=True):
-        d.mkdir(parents=True, exist_ok=True)
-        if lead:
-            extra = {"num_seeds": args.num_seeds, "seeds": seeds, "resumed_from_update":
-                     start if args.resume else None}  # fmt: skip
-            _write_config(d / "config.json", args, s, env, description, extra)
-            logger = MetricsLogger(d, tensorboard=args.tensorboard)
-            if args.resume:
-                logger.truncate(done)
-            loggers.append(logger)
+    try:
+        for d, s in zip(dirs, seeds, strict=True):
+            d.mkdir(parents=True, exist_ok=True)
+            if lead:
+                _note_previous(d, log)
+                extra = {"num_seeds": args.num_seeds, "seeds": seeds, "resumed_from_update":
+                         start if args.resume else None}  # fmt: skip
+                _write_config(d / "config.json", args, s, env, description, extra)
+                logger = MetricsLogger(d, tensorboard=args.tensorboard)
+                loggers.append(logger)
+                if args.resume and logger.truncate(done):
+                    log(f"note: dropped the torn last line of {d / 'metrics.jsonl'} (a killed "
+                        "write)")  # fmt: skip
+    except OSError as e:
+        for logger in loggers:
+            logger.close()
+        raise UsageError(
+            f"cannot write the run's files in {run_dir_for(args)} "
+            f"({e.strerror or e}): choose a writable --out with free space"
+        ) from e
+    except LogError as e:
+        for logger in loggers:
+            logger.close()
+        raise CheckpointError(f"--resume: {e}") from e
     if algorithm == "sac":
         learning = (
             f"{cfg.gradient_steps} gradient steps of {cfg.batch_size} per update, replay buffer "
@@ -750,31 +1056,47 @@ def run_training(
             "steps_per_s": rate, "eta_s": eta, "init_s": round(t_init, 3),
             "compile_s": round(status["compile_s"], 3), "train_s": round(status["train_s"], 3),
             "peak_rss_gb": round(peak_rss_gb(), 3), "status": state, "time": time.time(),
+            "pid": os.getpid(), "host": platform.node(),
         }  # fmt: skip
+        text = json.dumps(strict_json(record), indent=1, allow_nan=False)
         for d in dirs:
-            (d / "progress.json").write_text(json.dumps(record, indent=1))
+            tmp = d / "progress.json.tmp"
+            tmp.write_text(text)
+            os.replace(tmp, d / "progress.json")
 
     n = _chunk_size(end - done, args.chunk_updates) if end > done else 1
     chunk = trainer.seeds_chunk_fn(n) if multi else trainer.chunk_fn(n)
     interrupted = False
+    failure: RunWriteError | None = None
     shown: dict[str, float] = {}  # the episode metrics on the console (kept until new ones)
     last_ckpt, last_ckpt_time = done, time.monotonic()
     rate = 0.0
+    ticker = _Ticker(log is print and sys.stdout.isatty())
     try:
+        write_progress(done, "compiling", 0.0, None)
         if done < end:
+            log(f"compiling the update ({n} update(s) per call; about a minute on a CPU)...")
             t0 = time.perf_counter()
             compiled = chunk.lower(runner, hp).compile()
             status["compile_s"] = time.perf_counter() - t0
             log(f"compiled: init {t_init:.1f} s, update chunk ({n} update(s)) "
                 f"{status['compile_s']:.1f} s")  # fmt: skip
+            log(COLUMNS_LEGEND)
             t_start = time.perf_counter()
             pending = compiled(runner, hp)
             t_sent = t_start
+            last_chunk_s = None
             while pending is not None:
                 while not _ready(pending):
                     if stop.is_set():
                         break
+                    waited = time.perf_counter() - t_sent
+                    ticker.show(
+                        f"update {done + 1}/{cfg.num_updates} running: {format_duration(waited)}"
+                        + (f" of ~{format_duration(last_chunk_s)}" if last_chunk_s else "")
+                    )
                     time.sleep(POLL_S)
+                ticker.clear()
                 if stop.is_set() and not _ready(pending):
                     interrupted = True
                     break
@@ -784,6 +1106,7 @@ def run_training(
                 # Queue the next chunk before the host reads and logs this one.
                 pending = compiled(new_runner, hp) if done < end and not stop.is_set() else None
                 chunk_s, t_sent = t_done - t_sent, t_done
+                last_chunk_s = chunk_s
                 status["train_s"] = t_done - t_start
                 metrics = jax.tree_util.tree_map(_host, metrics)
                 rows = [per_update_rows(_seed_slice(metrics, i if multi else None))
@@ -791,27 +1114,46 @@ def run_training(
                 chunk_rate = n * cfg.samples_per_update * len(seeds) / max(chunk_s, 1e-9)
                 rate = (done - start) * cfg.samples_per_update * len(seeds) / status["train_s"]
                 eta = (end - done) * cfg.samples_per_update * len(seeds) / max(rate, 1e-9)
-                for logger, seed_rows in zip(loggers, rows, strict=True):
-                    for j, row in enumerate(seed_rows):
-                        logger.log(done - n + j + 1, {**row, "time/steps_per_s": chunk_rate},
-                                   columns=sorted(metrics))  # fmt: skip
-                    logger.flush()
                 runner = new_runner
+                try:
+                    for logger, seed_rows in zip(loggers, rows, strict=True):
+                        for j, row in enumerate(seed_rows):
+                            logger.log(done - n + j + 1, {**row, "time/steps_per_s": chunk_rate},
+                                       columns=sorted(metrics))  # fmt: skip
+                        logger.flush()
+                    write_progress(done, "running", rate, eta)
+                except OSError as e:
+                    failure = _write_failure(e, "the logs", done, dirs)
+                    break
                 log(progress_line(done, cfg.num_updates, done * cfg.samples_per_update,
                                   cfg.total_steps, chunk_rate, _display_row(rows, shown),
                                   eta_s=eta))  # fmt: skip
-                write_progress(done, "running", rate, eta)
                 due = done - last_ckpt >= args.checkpoint_every or (
                     time.monotonic() - last_ckpt_time >= 60 * args.checkpoint_minutes
                 )
                 if due or stop.is_set():
-                    checkpoint(runner, done)
+                    try:
+                        checkpoint(runner, done)
+                    except OSError as e:
+                        failure = _write_failure(e, "a checkpoint", done, dirs)
+                        break
                     last_ckpt, last_ckpt_time = done, time.monotonic()
                 if stop.is_set():
                     interrupted = True
                     pending = None
-        if done != last_ckpt or not list_checkpoints(dirs[0]):
-            checkpoint(runner, done)
+        ticker.clear()
+        if failure is None and (done != last_ckpt or not list_checkpoints(dirs[0])):
+            try:
+                checkpoint(runner, done)
+                last_ckpt = done
+            except OSError as e:
+                failure = _write_failure(e, "the last checkpoint", done, dirs)
+        if failure is not None:
+            try:
+                write_progress(done, "failed", rate, None)
+            except OSError:
+                pass
+            raise failure
         state = "interrupted" if interrupted else ("finished" if done >= cfg.num_updates
                                                     else "stopped")  # fmt: skip
         write_progress(done, state, rate, 0.0)
@@ -819,12 +1161,34 @@ def run_training(
             log(f"interrupted: checkpoint of update {done} written to {run_dir_for(args)}; "
                 f"continue with --resume")  # fmt: skip
     finally:
+        ticker.clear()
         for logger in loggers:
-            logger.close()
+            try:
+                logger.close()
+            except OSError:
+                pass
     return TrainResult(
         runner=runner, updates=done, interrupted=interrupted, compile_s=status["compile_s"],
         train_s=status["train_s"], steps_per_s=rate, run_dirs=dirs,
+        signum=getattr(stop, "signum", None),
     )  # fmt: skip
+
+
+def _note_previous(run_dir: Path, log: Callable[[str], None]) -> None:
+    """Say when the previous invocation in ``run_dir`` ended without closing (killed), and remove
+    the temporary checkpoint folders such a kill leaves."""
+    removed = remove_orphans(run_dir)
+    if removed:
+        log(f"note: removed {len(removed)} unfinished checkpoint folder(s) of a killed run in "
+            f"{run_dir / 'checkpoints'}")  # fmt: skip
+    path = run_dir / "progress.json"
+    try:
+        previous = json.loads(path.read_text()) if path.is_file() else {}
+    except (OSError, ValueError):
+        previous = {}
+    if isinstance(previous, dict) and previous.get("status") in ("running", "compiling"):
+        log(f"note: the previous run in {run_dir} ended at update {previous.get('update', '?')} "
+            "without closing (killed?); training goes on from its newest checkpoint")  # fmt: skip
 
 
 def _display_row(rows: list[list[dict[str, float]]], last_episode: dict) -> dict[str, float]:
@@ -868,11 +1232,14 @@ def prepare_env(args: TrainArgs) -> tuple[Env, bool, str]:
     if args.agent in (TOY_AGENT, f"{TOY_AGENT}-sac"):
         return _toy_env(), False, "sac" if args.agent.endswith("-sac") else "ppo"
     from octovox_jax.env.env import make_config
+    from octovox_jax.scenes.descriptor import is_scene_file, register_scene_file
 
     try:
+        if is_scene_file(args.scene):
+            register_scene_file(args.scene)
         config = make_config(args.agent, args.scene, **overrides)  # names only: no bank yet
     except (ValueError, TypeError) as e:
-        raise UsageError(str(e)) from e
+        raise UsageError(suggest(str(e))) from e
     agent = config.agent
     if agent.policy != "learned":
         raise UsageError(
@@ -885,6 +1252,28 @@ def prepare_env(args: TrainArgs) -> tuple[Env, bool, str]:
             f"implement (available: {', '.join(TRAINERS)}): drop the -{agent.trainer} modifier"
         )
     return _octovox_env(config), bool(agent.icm), agent.trainer
+
+
+def suggest(message: str) -> str:
+    """An unknown agent's message with a "did you mean" instead of the list of every base and
+    modifier (``octovox_jax.list_agents()`` gives them)."""
+    import re
+
+    m = re.match(r"agent '([^']*)': (.*?); valid bases: (.*?); valid modifiers: (.*)$", message)
+    if m is None:
+        return message
+    name, what, bases, modifiers = m.groups()
+    bases, modifiers = bases.split(", "), modifiers.rstrip(".").split(", ")
+    bad = re.search(r"'([^']*)'", what)
+    pool = modifiers if what.startswith("unknown modifier") else bases
+    word = bad.group(1) if bad and what.startswith("unknown modifier") else name
+    close = difflib.get_close_matches(word, pool, n=3, cutoff=0.6)
+    hint = f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
+    return (
+        f"agent {name!r}: {what}; {hint}(the {len(bases)} bases: python -c 'import "
+        "octovox_jax as ov; print(ov.list_agents())'; modifiers: "
+        f"{', '.join(modifiers)})"
+    )
 
 
 @functools.lru_cache(maxsize=1)
@@ -949,9 +1338,10 @@ def precheck(args: TrainArgs) -> None:
         raise UsageError(f"--devices {args.devices}: only {len(jax.devices())} available")
     if not args.resume:
         check_fresh_run_dirs(args)
-    elif not all(list_checkpoints(d) for d in run_dirs_for(args)):
+    elif not all(list_checkpoints(d) for d in run_dirs_for(args)) and not _starts_over(args):
         missing = next(d for d in run_dirs_for(args) if not list_checkpoints(d))
         raise CheckpointError(f"--resume: no checkpoint under {missing / 'checkpoints'}")
+    check_writable(run_dir_for(args))
 
 
 def main(
@@ -973,11 +1363,15 @@ def main(
     init_distributed()
     args = parse_args(argv)
     try:
-        precheck(args)
-        if make_env is None:
-            env, use_icm, algorithm = prepare_env(args)
-        else:
-            (env, use_icm), algorithm = make_env(args), "ppo"
+        with AbortOnSignal():
+            if args.resume:
+                args = resume_args(args, sys.argv[1:] if argv is None else argv, log)
+            precheck(args)
+            log(f"building env: {args.agent} on {args.scene}, {args.num_envs} envs...")
+            if make_env is None:
+                env, use_icm, algorithm = prepare_env(args)
+            else:
+                (env, use_icm), algorithm = make_env(args), "ppo"
         if algorithm == "sac" and use_icm:
             log(f"note: {args.agent} has a curiosity (ICM) signal; the SAC trainer has none, so "
                 f"it trains on the env's rewards alone")  # fmt: skip
@@ -987,6 +1381,13 @@ def main(
     except (CheckpointError, FileExistsError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except RunWriteError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_WRITE_ERROR
+    except OSError as e:
+        print(f"error: {e.strerror or e}{f' ({e.filename})' if e.filename else ''}",
+              file=sys.stderr)  # fmt: skip
+        return EXIT_WRITE_ERROR
     except KeyboardInterrupt:
         print("aborted (no checkpoint written by this invocation)", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -995,7 +1396,9 @@ def main(
         f"s, training {result.train_s:.1f} s, {result.steps_per_s:,.0f} steps/s, peak RSS "
         f"{peak_rss_gb():.2f} GB)"
     )
-    return EXIT_INTERRUPTED if result.interrupted else 0
+    if not result.interrupted:
+        return 0
+    return EXIT_TERMINATED if result.signum == signal.SIGTERM else EXIT_INTERRUPTED
 
 
 def exit_process(code: int) -> None:
@@ -1003,7 +1406,7 @@ def exit_process(code: int) -> None:
     chunk (the runtime would otherwise finish it before the interpreter exits)."""
     sys.stdout.flush()
     sys.stderr.flush()
-    if code == EXIT_INTERRUPTED:
+    if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
         os._exit(code)
     sys.exit(code)
 

@@ -20,19 +20,53 @@ import numpy as np
 JSONL = "metrics.jsonl"
 CSV = "metrics.csv"
 
-# Console labels of the headline metrics, in order (the in-depth metrics first).
+# Console labels of the headline metrics, in order (the in-depth metrics first). "ep ..." columns
+# are means per finished episode (``episode/*``); ``env/*`` in metrics.jsonl are per env step.
 PROGRESS_METRICS = (
-    ("episode/return", "return"),
-    ("episode/objects_scanned", "objects"),
-    ("episode/voxels_scanned", "voxels"),
-    ("episode/leaves_visited", "leaves"),
-    ("episode/collisions", "collisions"),
-    ("episode/length", "len"),
-    ("episode/reached", "reached"),  # the toy env's
+    ("episode/return", "ep return"),
+    ("episode/objects_scanned", "ep objects"),
+    ("episode/voxels_scanned", "ep voxels"),
+    ("episode/leaves_visited", "ep leaves"),
+    ("episode/collisions", "ep collisions"),
+    ("episode/length", "ep len"),
+    ("episode/reached", "ep reached"),  # the toy env's
     ("losses/value", "v_loss"),
     ("losses/entropy", "entropy"),
     ("policy/learning_rate", "lr"),
 )
+COLUMNS_LEGEND = (
+    "columns: 'ep ...' = mean over the episodes finished in the update (episode/* in "
+    "metrics.jsonl; env/* there are per env step); v_loss, entropy, lr = the update's"
+)
+
+
+class LogError(ValueError):
+    """A run's log file cannot be read back (one line naming the file and the line)."""
+
+
+def read_jsonl(path: str | os.PathLike) -> tuple[list[dict], bool]:
+    """The rows of a ``metrics.jsonl`` and whether a torn last line (a killed write) was dropped.
+
+    Raises:
+        LogError: a line other than the last does not parse.
+    """
+    path = Path(path)
+    lines = path.read_text(errors="replace").splitlines()
+    rows, torn = [], False
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+            if not isinstance(row, dict):
+                raise ValueError("not an object")
+        except ValueError as e:
+            if i == len(lines) - 1:
+                torn = True
+                break
+            raise LogError(f"{path}, line {i + 1}: not a JSON object ({e})") from e
+        rows.append(row)
+    return rows, torn
 
 
 def per_update_rows(metrics: Mapping[str, np.ndarray]) -> list[dict[str, float]]:
@@ -70,26 +104,31 @@ class MetricsLogger:
             if SummaryWriter is not None:
                 self._tb = SummaryWriter(str(self.run_dir / "tb"))
 
-    def truncate(self, last_update: int) -> None:
-        """Drop the rows of updates after ``last_update`` (a resumed run logs them again)."""
-        self._jsonl.close()
+    def truncate(self, last_update: int) -> bool:
+        """Drop the rows of updates after ``last_update`` (a resumed run logs them again) and a
+        torn last line left by a kill; returns whether one was dropped.
+
+        Raises:
+            LogError: a line before the last one is not JSON (the file and line are named).
+        """
         path = self.run_dir / JSONL
-        kept = [
-            line
-            for line in path.read_text().splitlines()
-            if line.strip() and json.loads(line).get("update", 0) <= last_update
-        ]
-        path.write_text("".join(line + "\n" for line in kept))
+        rows, torn = read_jsonl(path)
+        self._jsonl.close()
+        kept = [r for r in rows if r.get("update", 0) <= last_update]
+        _replace(path, "".join(json.dumps(r) + "\n" for r in kept))
         self._jsonl = open(path, "a")
         csv_path = self.run_dir / CSV
         if csv_path.is_file():
-            with open(csv_path, newline="") as f:
+            with open(csv_path, newline="", errors="replace") as f:
                 table = list(csv.reader(f))
             if table:
                 head, body = table[0], table[1:]
-                body = [r for r in body if r and int(r[0]) <= last_update]
-                with open(csv_path, "w", newline="") as f:
+                body = [r for r in body if len(r) == len(head) and r[0].isdigit()
+                        and int(r[0]) <= last_update]  # fmt: skip
+                with open(csv_path.with_suffix(".csv.tmp"), "w", newline="") as f:
                     csv.writer(f).writerows([head, *body])
+                os.replace(csv_path.with_suffix(".csv.tmp"), csv_path)
+        return torn
 
     def _csv_writer(self, columns: Sequence[str]) -> csv.writer:
         if self._csv is None:
@@ -142,6 +181,12 @@ class MetricsLogger:
             self._csv_file.close()
         if self._tb is not None:
             self._tb.close()
+
+
+def _replace(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def format_duration(seconds: float) -> str:

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+
+SHOW_DIR = "runs/scenes"  # where ``show`` writes without --out (ignored by git, like runs/)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -14,11 +17,13 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--out", default=None, help="target folder (default scenes/meshes)")
     sub.add_parser("list", help="list the scenes")
     s = sub.add_parser("show", help="write a top-down PNG of one layout")
-    s.add_argument("scene")
+    s.add_argument("scene", help="scene name, or a path to a descriptor .json")
     s.add_argument("--layout", type=int, default=0)
     s.add_argument("--num-layouts", type=int, default=None, help="L (default: the scene's)")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--out", default=None, help="PNG path (default <scene>-layout<N>.png)")
+    s.add_argument(
+        "--out", default=None, help=f"PNG path (default {SHOW_DIR}/<scene>-layout<N>.png)"
+    )
     args = parser.parse_args(argv)
 
     if args.cmd == "build-assets":
@@ -40,11 +45,15 @@ def main(argv: list[str] | None = None) -> int:
             )
         return 0
     from octovox_jax.scenes.bank import build_bank
+    from octovox_jax.scenes.descriptor import is_scene_file, register_scene_file
     from octovox_jax.scenes.plot import plot_layout
 
     try:
+        if is_scene_file(args.scene):
+            register_scene_file(args.scene)
         bank = build_bank(args.scene, num_layouts=args.num_layouts, seed=args.seed)
-        path = plot_layout(bank, args.layout, args.out)
+        out = args.out or Path(SHOW_DIR) / f"{bank.info.name}-layout{args.layout}.png"
+        path = plot_layout(bank, args.layout, out)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

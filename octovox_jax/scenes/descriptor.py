@@ -51,6 +51,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -203,19 +204,26 @@ def _check_keys(d: dict[str, Any], cls: type, where: str) -> None:
         raise ValueError(f"{where}: unknown keys {unknown}; allowed: {sorted(allowed)}")
 
 
+def _is_num(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
 def _pair(x: Any, where: str) -> tuple[float, float]:
-    if isinstance(x, int | float):
+    if _is_num(x):
         return (float(x), float(x))
-    if len(x) != 2 or float(x[0]) > float(x[1]):
-        raise ValueError(f"{where}: expected [min, max] with min <= max, got {x}")
+    if (not isinstance(x, list | tuple) or len(x) != 2 or not all(_is_num(v) for v in x)
+            or float(x[0]) > float(x[1])):  # fmt: skip
+        raise ValueError(f"{where}: expected [min, max] (numbers, min <= max), got {x!r}")
     return (float(x[0]), float(x[1]))
 
 
 def _region(x: Any, where: str) -> Region | None:
     if x is None:
         return None
-    if len(x) != 2 or any(len(c) != 2 for c in x):
-        raise ValueError(f"{where}: expected [[x0, y0], [x1, y1]], got {x}")
+    if (not isinstance(x, list | tuple) or len(x) != 2
+            or any(not isinstance(c, list | tuple) or len(c) != 2 or not all(map(_is_num, c))
+                   for c in x)):  # fmt: skip
+        raise ValueError(f"{where}: expected [[x0, y0], [x1, y1]] (numbers), got {x!r}")
     (x0, y0), (x1, y1) = x
     if not (x0 < x1 and y0 < y1):
         raise ValueError(f"{where}: empty region {x}")
@@ -232,54 +240,81 @@ def parse_descriptor(data: dict[str, Any], manifest: dict | None = None) -> Scen
     Raises:
         ValueError: on unknown keys, bad values or unknown / wrong-role assets.
     """
+    if not isinstance(data, dict):
+        raise ValueError(f"scene: expected a JSON object, got {type(data).__name__}")
     name = data.get("name", "<unnamed>")
-    _check_keys(data, SceneDescriptor, f"scene {name}")
-    sp = dict(data["spawn"])
-    _check_keys(sp, SpawnRules, f"scene {name}: spawn")
+    top = f"scene {name}"
+    _check_keys(data, SceneDescriptor, top)
+    for key in ("size", "pitch", "sensor_radius", "spawn"):
+        if key not in data:
+            raise ValueError(f"{top}: missing required key {key!r} (required: size, pitch, "
+                             "sensor_radius, spawn)")  # fmt: skip
+    sp = data["spawn"]
+    _check_keys(sp, SpawnRules, f"{top}: spawn")
+    if "region" not in sp:
+        raise ValueError(f"{top}: spawn: missing required key 'region' ([[x0, y0], [x1, y1]])")
     spawn = SpawnRules(
-        region=_region(sp["region"], f"scene {name}: spawn.region"),
-        height=_pair(sp.get("height", (1.5, 3.0)), f"scene {name}: spawn.height"),
-        **{k: float(sp[k]) for k in ("clearance", "capsule_radius", "capsule_height") if k in sp},
-    )
+        region=_region(sp["region"], f"{top}: spawn.region"),
+        height=_pair(sp.get("height", (1.5, 3.0)), f"{top}: spawn.height"),
+        **{k: _num(sp[k], f"{top}: spawn.{k}", 0.0) for k in
+           ("clearance", "capsule_radius", "capsule_height") if k in sp},
+    )  # fmt: skip
     groups = []
-    for i, g in enumerate(data.get("obstacles", [])):
-        where = f"scene {name}: obstacles[{i}]"
+    obstacles = data.get("obstacles", [])
+    if not isinstance(obstacles, list):
+        raise ValueError(f"{top}: obstacles: expected a list, got {type(obstacles).__name__}")
+    for i, g in enumerate(obstacles):
+        where = f"{top}: obstacles[{i}]"
         _check_keys(g, ObstacleGroup, where)
+        for key in ("asset", "count"):
+            if key not in g:
+                raise ValueError(f"{where}: missing required key {key!r}")
         groups.append(
             ObstacleGroup(
                 asset=str(g["asset"]),
-                count=int(g["count"]),
+                count=_int(g["count"], where + ".count", 0),
                 scale=_pair(g.get("scale", 1.0), where + ".scale"),
                 region=_region(g.get("region"), where + ".region"),
             )
         )
-    ob = dict(data.get("objects", {}))
-    _check_keys(ob, ObjectRules, f"scene {name}: objects")
+    ob = data.get("objects", {})
+    _check_keys(ob, ObjectRules, f"{top}: objects")
+    assets_ = ob.get("assets", ())
+    if not isinstance(assets_, list | tuple):
+        raise ValueError(f"{top}: objects.assets: expected a list of asset names, got {assets_!r}")
     objects = ObjectRules(
-        assets=tuple(str(a) for a in ob.get("assets", ())),
-        count=int(ob.get("count", 0)),
+        assets=tuple(str(a) for a in assets_),
+        count=_int(ob.get("count", 0), f"{top}: objects.count", 0),
         pick=str(ob.get("pick", "random")),
-        distance=_pair(ob.get("distance", (0.0, 1e9)), f"scene {name}: objects.distance"),
-        gap=float(ob.get("gap", 1.0)),
-        region=_region(ob.get("region"), f"scene {name}: objects.region"),
+        distance=_pair(ob.get("distance", (0.0, 1e9)), f"{top}: objects.distance"),
+        gap=_num(ob.get("gap", 1.0), f"{top}: objects.gap", 0.0),
+        region=_region(ob.get("region"), f"{top}: objects.region"),
     )
-    rs = dict(data.get("respawn", {}))
-    _check_keys(rs, RespawnRules, f"scene {name}: respawn")
+    rs = data.get("respawn", {})
+    _check_keys(rs, RespawnRules, f"{top}: respawn")
+    on = rs.get("on", False)
+    if not isinstance(on, bool):
+        raise ValueError(f"{top}: respawn.on: expected true or false, got {on!r}")
     respawn = RespawnRules(
-        on=bool(rs.get("on", False)),
-        reserve=int(rs.get("reserve", 0)),
-        min_distance=float(rs.get("min_distance", 5.0)),
-        destroy_after_s=float(rs.get("destroy_after_s", 5.0)),
+        on=on,
+        reserve=_int(rs.get("reserve", 0), f"{top}: respawn.reserve", 0),
+        min_distance=_num(rs.get("min_distance", 5.0), f"{top}: respawn.min_distance", 0.0),
+        destroy_after_s=_num(
+            rs.get("destroy_after_s", 5.0), f"{top}: respawn.destroy_after_s", 0.0
+        ),  # fmt: skip
     )
+    size = data["size"]
+    if not isinstance(size, list | tuple) or len(size) != 3:
+        raise ValueError(f"{top}: size: expected [sx, sy, sz] in metres, got {size!r}")
     desc = SceneDescriptor(
         name=str(name),
         description=str(data.get("description", "")),
-        size=tuple(float(s) for s in data["size"]),
-        pitch=float(data["pitch"]),
-        sensor_radius=float(data["sensor_radius"]),
+        size=tuple(_num(v, f"{top}: size[{i}]", 0.0, strict=True) for i, v in enumerate(size)),
+        pitch=_num(data["pitch"], f"{top}: pitch", 0.0, strict=True),
+        sensor_radius=_num(data["sensor_radius"], f"{top}: sensor_radius", 0.0, strict=True),
         mode=str(data.get("mode", "objects")),
-        num_layouts=int(data.get("num_layouts", 256)),
-        obstacle_gap=float(data.get("obstacle_gap", 0.5)),
+        num_layouts=_int(data.get("num_layouts", 256), f"{top}: num_layouts", 1),
+        obstacle_gap=_num(data.get("obstacle_gap", 0.5), f"{top}: obstacle_gap", 0.0),
         obstacles=tuple(groups),
         objects=objects,
         spawn=spawn,
@@ -287,6 +322,24 @@ def parse_descriptor(data: dict[str, Any], manifest: dict | None = None) -> Scen
     )
     _validate(desc, manifest)
     return desc
+
+
+def _num(x: Any, where: str, low: float, strict: bool = False) -> float:
+    """A finite JSON number >= ``low`` (> ``low`` when ``strict``)."""
+    if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+        raise ValueError(f"{where}: expected a number, got {x!r}")
+    if x < low or (strict and x == low):
+        raise ValueError(f"{where}: must be {'>' if strict else '>='} {low:g}, got {x!r}")
+    return float(x)
+
+
+def _int(x: Any, where: str, low: int) -> int:
+    """A JSON integer >= ``low``."""
+    if isinstance(x, bool) or not isinstance(x, int | float) or x != int(x):
+        raise ValueError(f"{where}: expected an integer, got {x!r}")
+    if x < low:
+        raise ValueError(f"{where}: must be >= {low}, got {x!r}")
+    return int(x)
 
 
 def _validate(d: SceneDescriptor, manifest: dict | None) -> None:
@@ -368,28 +421,78 @@ def with_respawn(desc: SceneDescriptor, respawn: bool | int | None) -> SceneDesc
     return out
 
 
+# Scene files given by path (``--scene path/to/scene.json``), registered in this process.
+_FILES: dict[str, Path] = {}
+
+
+def is_scene_file(scene: str) -> bool:
+    """Whether ``scene`` names a descriptor file (ends in ``.json`` or holds a path separator)
+    rather than a scene of the scenes folder."""
+    return scene.endswith(".json") or "/" in scene or os.sep in scene
+
+
+def register_scene_file(path: str | os.PathLike) -> str:
+    """Make a descriptor file usable as a scene name (``list_scenes``, ``load_scene``, the env).
+
+    The name is the path as given, so a run's ``config.json`` records where the scene came from.
+
+    Raises:
+        ValueError: no such file, or a bad descriptor (the message names the file and the key).
+    """
+    key = str(path)
+    file = Path(path).expanduser()
+    if not file.is_file():
+        raise ValueError(f"scene file {key} not found (a scene is a name from `python -m "
+                         "octovox_jax.scenes list` or a path to a descriptor .json)")  # fmt: skip
+    _FILES[key] = file.resolve()
+    try:
+        load_scene(key)  # the descriptor's errors now, naming the file
+    except ValueError:
+        del _FILES[key]
+        raise
+    return key
+
+
 def scene_path(name: str) -> Path:
-    """Path of ``scenes/<name>.json`` (the file need not exist)."""
+    """Path of ``scenes/<name>.json``, or of a registered scene file (the file need not exist)."""
+    if name in _FILES:
+        return _FILES[name]
     return assets.scenes_root() / f"{name}.json"
 
 
 def list_scenes() -> list[str]:
-    """Names of every scene descriptor in the scenes folder, sorted."""
+    """Names of every scene descriptor in the scenes folder, sorted, then registered files."""
     root = assets.scenes_root()
-    return sorted(p.stem for p in root.glob("*.json")) if root.is_dir() else []
+    names = sorted(p.stem for p in root.glob("*.json")) if root.is_dir() else []
+    return names + [k for k in _FILES if k not in names]
 
 
 def load_scene(name: str) -> SceneDescriptor:
-    """Load and validate ``scenes/<name>.json``.
+    """Load and validate ``scenes/<name>.json`` or a registered scene file.
 
     Raises:
-        ValueError: for an unknown scene (the message lists the valid ones) or a bad descriptor.
+        ValueError: for an unknown scene (the message lists the valid ones) or a bad descriptor
+            (the message names the file and the key).
     """
     path = scene_path(name)
     if not path.is_file():
+        if is_scene_file(name):
+            raise ValueError(f"scene file {name} not found")
         raise ValueError(f"unknown scene {name!r}; valid scenes: {', '.join(list_scenes())}")
-    data = json.loads(path.read_text())
-    if data.get("name", name) != name:
+    try:
+        data = json.loads(path.read_text())
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not a text file ({e})") from e
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})"
+                         ) from e  # fmt: skip
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    stem = path.stem
+    if name not in _FILES and data.get("name", name) != name:
         raise ValueError(f"{path}: 'name' is {data['name']!r}, expected {name!r}")
-    data.setdefault("name", name)
-    return parse_descriptor(data, assets.load_manifest())
+    data.setdefault("name", stem if name in _FILES else name)
+    try:
+        return parse_descriptor(data, assets.load_manifest())
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from e

@@ -24,8 +24,8 @@ def plot_layout(bank: SceneBank, layout: int = 0, out: str | Path | None = None)
     """Draw one layout seen from above and save it as a PNG.
 
     Walls are black, obstacles are shaded by their top height (max over each column), every object's
-    shell voxels are dotted in their own colour and labelled with slot and class, and the spawn pose
-    is an arrow along the drone's yaw.
+    shell voxels are dotted in their own colour and labelled with its number (slot + 1, as on the
+    evaluation's ``map.png``) and class, and the spawn pose is an arrow along the drone's yaw.
 
     Args:
         bank: a scene bank.
@@ -90,7 +90,7 @@ def plot_layout(bank: SceneBank, layout: int = 0, out: str | Path | None = None)
         row = min(set(range(len(placed) + 1)) - taken)
         placed.append((pos[k, :2], row))
         ax.annotate(
-            f"{k}: {VOC_CLASSES[cls[k]]}",
+            f"{k + 1}: {VOC_CLASSES[cls[k]]}",
             pos[k, :2],
             xytext=(6, 6 - 13 * row),
             textcoords="offset points",

@@ -20,7 +20,7 @@ def cli():
 
 def one_line_error(capsys) -> str:
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("eval.py: error: ")
+    assert len(err) == 1 and err[0].startswith("error: ")
     return err[0]
 
 

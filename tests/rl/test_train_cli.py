@@ -71,8 +71,11 @@ def one_line_error(capsys, argv) -> str:
 @pytest.mark.parametrize(
     "argv, expected",
     [
-        (["--agent", "nope"], "valid bases: random, octree-4"),
+        (["--agent", "nope"], "unknown base in 'nope'; (the 29 bases: python -c"),
+        (["--agent", "explorr-entropy-8"], "did you mean 'explorer-entropy-8'"),
+        (["--agent", "voxel-nospeeed"], "did you mean '-nospeed'"),
         (["--agent", "voxel", "--scene", "nowhere"], "valid scenes: "),
+        (["--agent", "voxel", "--scene", "nowhere/x.json"], "scene file nowhere/x.json not found"),
         (["--num-envs", "0"], "--num-envs must be in [1, 1,000,000]"),
         (["--num-envs", "-8"], "--num-envs must be in [1, 1,000,000]"),
         (["--num-envs", "2000000"], "--num-envs must be in [1, 1,000,000], got 2,000,000"),
@@ -162,14 +165,26 @@ def test_corrupt_or_foreign_checkpoints_are_one_line_errors(capsys, finished_run
     out, _ = finished_run
     run = tmp_path / "copy"
     shutil.copytree(out, run)
-    state = list_checkpoints(run)[-1] / "state.npz"
     line = one_line_error(capsys, toy_argv(run, 6, "--resume", "--num-epochs", "1"))
-    assert "another config (num_epochs differ" in line
-    data = bytearray(state.read_bytes())
-    data[len(data) // 2] ^= 0xFF
-    state.write_bytes(bytes(data))
+    assert "--resume: --num-epochs 1 (the run has 2): these cannot change on resume" in line
+
+    def corrupt(ckpt):
+        data = bytearray((ckpt / "state.npz").read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        (ckpt / "state.npz").write_bytes(bytes(data))
+
+    # A corrupt newest checkpoint: resume falls back to the older intact one and says so.
+    corrupt(list_checkpoints(run)[-1])
+    lines = []
+    assert cli.main(["--out", str(run), "--resume"], log=lines.append) == 0
+    assert any("skipped 1 corrupt checkpoint(s)" in x and "ckpt-0000000002" in x for x in lines)
+    assert any(x.startswith("resumed") and "at update 2" in x for x in lines)
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["update"] for r in rows] == [1, 2, 3, 4]
+    for ckpt in list_checkpoints(run):
+        corrupt(ckpt)
     assert "corrupt (checksum mismatch)" in one_line_error(capsys, toy_argv(run, 6, "--resume"))
-    (state.parent / "meta.json").write_text("{")
+    (list_checkpoints(run)[-1] / "meta.json").write_text("{")
     assert "unreadable meta.json" in one_line_error(capsys, toy_argv(run, 6, "--resume"))
 
 
@@ -182,6 +197,7 @@ def test_resume_with_a_larger_budget_extends_the_run_and_its_schedule(finished_r
     lines = []
     assert cli.main(toy_argv(run, 6, "--resume"), log=lines.append) == 0
     assert any(x.startswith("resumed") and "at update 4" in x for x in lines)
+    assert f"resume: --total-steps {4 * SAMPLES} -> {6 * SAMPLES}" in "\n".join(lines)
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["update"] for r in rows] == [1, 2, 3, 4, 5, 6]
     lr = {r["update"]: r["policy/learning_rate"] for r in rows}
