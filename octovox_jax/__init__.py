@@ -8,6 +8,8 @@ Public API::
     state = env.reset(jax.random.PRNGKey(0))
     state = env.step(state, action)
     gym_env = ov.OctovoxGymEnv("explorer-entropy-8", scene="island-small")  # needs gymnasium
+    vec_env = ov.OctovoxVectorEnv(64, "explorer-entropy-8", scene="island-small")
+    # importing either registers the Gymnasium ids octovox/<scene>-v0
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ __version__ = "0.1.0"
 __all__ = ["list_agents", "list_scenes", "make"]
 # Lazy (module ``__getattr__``): importing octovox_jax must not import gymnasium, an optional
 # dependency. Left out of ``__all__`` so that ``from octovox_jax import *`` does not need it either.
-_LAZY = {"OctovoxGymEnv": "octovox_jax.env.gym"}
+_LAZY = {"OctovoxGymEnv": "octovox_jax.env.gym", "OctovoxVectorEnv": "octovox_jax.env.gym"}
 
 
 def __getattr__(name: str):

@@ -208,7 +208,24 @@ def test_result_files_and_plots(rolled, env, tmp_path):
     assert len(data["coverage_timeline"]) == RUN + 1
 
 
-def test_video_model_and_renderer_message(rolled, env, tmp_path):
+def _gif_frames(path) -> list[np.ndarray]:
+    from PIL import Image, ImageSequence
+
+    with Image.open(path) as gif:
+        assert gif.format == "GIF"
+        return [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(gif)]
+
+
+def _animated(path, n: int) -> None:
+    frames = _gif_frames(path)
+    assert len(frames) == n > 1
+    assert all(f.shape == frames[0].shape and f.std() > 5 for f in frames)  # drawn, not blank
+    # The drone moves: consecutive frames differ, and the first from the last.
+    assert not np.array_equal(frames[0], frames[-1])
+    assert sum(not np.array_equal(a, b) for a, b in zip(frames, frames[1:], strict=False)) >= n // 2
+
+
+def test_video_3d_view_and_top_down_map_fallback(rolled, env, tmp_path, monkeypatch):
     from octovox_jax.eval import video
 
     spec = darpa.EvalSpec(test=None, baseline="scripted", num_episodes=E, seed=3)
@@ -218,9 +235,28 @@ def test_video_model_and_renderer_message(rolled, env, tmp_path):
     model, ids = video.build_video_model(env, rolled.trace)
     valid = np.asarray(env.bank.vox_valid[int(rolled.trace.layout)])
     assert np.array_equal(ids >= 0, valid) and len(np.unique(ids[valid])) == valid.sum()
-    msg = video.try_render(result, tmp_path / "episode.gif", seconds=2.0)
-    assert "\n" not in msg
-    if msg.startswith("video: wrote"):  # a GL backend is present
-        assert (tmp_path / "episode.gif").stat().st_size > 0
-    else:
-        assert msg.startswith("video skipped: no OpenGL backend") and "MUJOCO_GL" in msg
+    n = 21  # 2 s at 10 frames/s of 0.1 s decisions, both ends included
+
+    # The map alone (Pillow only): every machine draws it.
+    msg = video.try_render(result, tmp_path / "map.gif", seconds=2.0, view="map")
+    assert msg == f"video: wrote {tmp_path / 'map.gif'} ({n} frames, 2 s, top-down map)"
+    _animated(tmp_path / "map.gif", n)
+
+    # The 3-D view where an OpenGL library is installed (EGL or OSMesa), else the map.
+    msg = video.try_render(result, tmp_path / "auto.gif", seconds=2.0)
+    assert "\n" not in msg and msg.startswith(f"video: wrote {tmp_path / 'auto.gif'} ({n} frames")
+    _animated(tmp_path / "auto.gif", n)
+    if "3-D view" in msg:
+        assert _gif_frames(tmp_path / "auto.gif")[0].shape == (360, 480, 3)
+
+    # No OpenGL at all: the map, and the message says how to get the 3-D view.
+    def no_gl(*_):
+        raise RuntimeError("no OpenGL library for egl (libEGL), osmesa (libOSMesa)")
+
+    monkeypatch.setattr(video, "gl_context", no_gl)
+    msg = video.try_render(result, tmp_path / "fallback.gif", seconds=2.0)
+    assert "top-down map: no OpenGL" in msg and "apt-get install -y libegl1" in msg
+    _animated(tmp_path / "fallback.gif", n)
+    msg = video.try_render(result, tmp_path / "none.gif", seconds=2.0, view="3d")
+    assert msg.startswith("video skipped: no OpenGL backend") and "\n" not in msg
+    assert not (tmp_path / "none.gif").exists()
