@@ -369,6 +369,16 @@ add_ablation(
 )
 
 
+# The small island's voxel agent with all three mechanisms as they were before they followed the
+# Unity code: the largest gap to the thesis (Table 4.9: 9.42 objects an episode) is there.
+add_ablation(
+    "small-voxel++100",
+    "small-voxel++100-before",
+    "centre-ray grid sensor, full-shell voxels and no respawn together (the earlier defaults)",
+    env_overrides=(("grid_sampling", "centre"), ("voxel_set", "shell"), ("respawn", False)),
+)
+
+
 def tables() -> list[str]:
     """Every thesis table some row belongs to, in order."""
     found = {t for r in ROWS.values() if not r.ablation_of for t in r.tables}

@@ -38,15 +38,15 @@ def _random_rollout(env, steps: int, seed: int = 0, batch: int = 2):
     return jax.jit(_rollout_fn(env, steps, batch))(jax.random.PRNGKey(seed))
 
 
-# Compiled end to end (CI time): one agent per distinct observation layout, reward set, leaf size
-# and sensor variant. Every other base agent is traced below with the same code path.
+# Compiled end to end (CI time: about a minute each on 2 cores): the no-sensor baseline, a blind
+# agent, the two agents with their own reward terms (shortest-path angles, semantic map), the
+# proposed method (grid, octree, linger, entropy) and the two sensor variants with 16 m leaves and
+# constrained walls. Every other base agent (octree-only, ICM, detector, ...) is traced below
+# through the same code paths, which checks its shapes and dtypes without compiling.
 RUN_AGENTS = (
     "random",
-    "octree-4",
     "blind-agent-voxel",
-    "pathak-16",
     "shortest-path+vision",
-    "object-detector",
     "semantic-curiosity",
     "explorer-entropy-8",
     "ev_smallcam.explorer-16",

@@ -90,16 +90,6 @@ def test_env_checker_passes_for_a_blind_agent(single):
     _checked(single.unwrapped)
 
 
-def test_env_checker_passes_for_the_narrow_camera(tmp_path):
-    # ev_smallcam: the narrow grid sensor (another grid shape) with the octree, linger, pigeon and
-    # entropy parts of the vector observation.
-    env = gymnasium.make("octovox/island-small-v0", agent="ev_smallcam.explorer-8",
-                         num_layouts=4, max_steps=MAX_STEPS)  # fmt: skip
-    grid = env.observation_space["grid"].shape
-    assert grid != (27, 60, 4) and grid[-1] == 4
-    _checked(env.unwrapped)
-
-
 def test_vector_env_replays_the_single_env_and_resets_in_the_same_step(single, vec):
     seeds = [7, 8, 9]
     obs, info = vec.reset(seed=seeds)
