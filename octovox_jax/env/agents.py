@@ -2,18 +2,16 @@
 
 A run name is ``[prefix.]base[-modifier...]``, e.g. ``explorer-entropy-8`` (the proposed method),
 ``pathak-16-constrained-nospeed`` or ``ev_bigscanner.explorer-16``. The base fixes what the agent
-observes and is rewarded for (thesis Tables A.2 and A.3, §3.5-§3.7, §5.1); modifiers switch single
-things on or off. ``parse_agent`` also accepts the spellings the thesis' result tables use
-(``random-agent``, ``pathak-16-constr-nospeed``, ``voxel+entropy-normalized``,
-``evsac explorer - entropy - 8``, ...): they live in one alias table, ``ALIASES``. Matching ignores
-case, and modifiers may come in any order; ``AgentConfig.name`` is the canonical spelling, so two
-spellings of the same run give equal configs.
+observes and is rewarded for; modifiers (``list_modifiers()``) switch single things on or off.
+``parse_agent`` ignores case and modifier order and accepts the thesis tables' other spellings
+(``ALIASES``); ``AgentConfig.name`` is the canonical spelling, so two spellings of one run give
+equal configs. Every agent observes its own state (16 values) and has the collision penalty, the
+time penalty and the forward bonus; reward constants belong to the env (``env.config``), not to the
+name. Leaf size is 4 m unless the name says otherwise.
 
-Every agent observes its own state (16 values). Every agent has the collision penalty,
-the time penalty and the moving-forward bonus (the Unity configuration's
-``m_TrainMovingForward: 1``, thesis A.6.3). The reward *constants* (and the choice of the ``thesis``
-or ``unity`` reward profile) belong to the env (``env.config``), not to the name. Leaf size is 4 m
-unless the name says otherwise.
+docs/agents.md explains each modifier, how the thesis' agent tables (thesis Tables A.2, A.3) were
+read, and which thesis table each experiment row comes from. The tables below are checked against
+the registry by ``tests/env/test_agents.py``.
 
 Observations per base agent (x: on; grid = the panoramic grid sensor, vox = its voxel channel;
 oct = the 17 octree values; lin = linger t_n; pig = pigeon vectors; orc = oracle walk/look angles;
@@ -85,63 +83,6 @@ cur = semantic curiosity; icm = Pathak's ICM; leaf = octree leaf size in m):
     explorer-4                   1.0  x    x    x    .    x    .    .    .    x    4
     explorer-8                   1.0  x    x    x    .    x    .    .    .    x    8
     explorer-16                  1.0  x    x    x    .    x    .    .    .    x    16
-
-Modifiers (``list_modifiers()``):
-
-    -constrained          a boundary-wall hit is penalized but does not end the episode (A.6.7)
-    -nospeed              no min-speed penalty
-    -nolinger             no linger penalty and no linger observation
-    -pigeon               pigeon observations (§3.7.2)
-    -pathak               Pathak's ICM curiosity reward (ML-Agents curiosity signal)
-    -oracle               walk and look angle to the nearest unscanned object, without the
-                          shortest-path reward terms (§5.1.1: "oracle runs have shortest-path
-                          observations, but do not receive a penalty from the walk and look errors")
-    -4 / -8 / -16         octree leaf size (only for bases whose name has no leaf size)
-    -object-detector      detection-count observation only (Table 5.1: baselines as observations)
-    -semantic-curiosity   class-density observation e only (Table 5.1)
-    -semantic-entropy     S_LIN observation only, no modulation of R_LIN (Table 5.1)
-    -normalized           normalized voxel reward n / (2 + n) (``voxel-entropy-normalized``)
-    -noTrainEntropy       S_LIN stays observed but no longer modulates R_LIN (A.6.7)
-    -sac                  trained with SAC instead of PPO (Table 4.12)
-    ev_smallcam.          forward 55-degree camera instead of the panoramic grid (Table 4.11)
-    ev_bigscanner.        360-degree, +-30-degree-latitude scanner, not the sphere (Table 4.11)
-
-How the thesis was read (Tables A.2 and A.3 reached us as a PDF extraction whose cells are
-shifted; each row was rebuilt from its comment column, itself shifted down by one row, and the
-text):
-
-- ``voxel`` is Table A.2's "Voxel (R_VOX norm)" row: A.2/A.3 list five voxel agents (normalized and
-  25/50/75/100 %) and the tables name five: ``voxel`` and ``voxel++{025,050,075,100}``.
-- Speed sensitivity to targets in FOV (``speed_off_in_fov``) is on for the voxel, shortest-path
-  and object-detector rows of A.2 and for the explorer; the Unity configuration (A.6.3) says
-  "enabled for all voxel-behaviors"; §5.1.1 confirms it for shortest-path agents.
-- ``object-detector-pure`` is the object detector without the min-speed penalty: A.2 and A.3 comment
-  it "without speed constraint" / "with no minimum speed penalty", and §5.1.2 names the run that
-  Table 4.2 calls ``object-detector-pure`` (0.94 objects) ``object-detector-nospeed``. Both names
-  therefore give the same switches.
-- The linger observation t_n counts as octree knowledge (§5.1: "octree knowledge is provided through
-  octree node observations, pigeon observations or observations of the lingering metric"), so only
-  octree-aware agents (``octree-*``, explorers) observe it; every learned agent is penalized for
-  lingering (names add ``-nolinger`` to voxel, pathak and explorer runs, and §5.1.1 says
-  ``voxel++025`` "had the influence of the minimum speed penalty and the lingering penalty").
-- "Blind" agents observe their own state only (no grid): ``blind-agent-voxel`` has "no
-  information at all" (§4.1.1) and blind octree agents "do not receive any of the aforementioned
-  observations" (§3.7.2). Pathak agents keep the grid: they lack octree knowledge, not vision.
-- The explorer is "voxel-entropy-nospeed-octree-pigeon-pathak" (A.6.7, §5.1.5): voxel-entropy++100
-  without the min-speed penalty plus octree observations and reward, pigeon observations and ICM.
-  Table A.3 ticks "Speed" for it; we follow the explicit name. ``explorer-{4,8,16}`` (Tables
-  4.11, 4.12) report exactly ``explorer-entropy-8``'s numbers (1.96 objects, 151.04 m^3), so they
-  are the same agent and share its switches. A.2/A.3's "Explorer (R_VOX str: 0.5)" row names no
-  reported run.
-- ``-entropy`` agents observe S_LIN and let it scale R_LIN (A.6.7). ``train_entropy`` is that
-  modulation's switch (A.3's "Semantic Entropy" column): ``-noTrainEntropy`` agents "receive entropy
-  observations yet do not modify the lingering penalty". With ``-nolinger`` there is no R_LIN to
-  modulate, so ``-nolinger`` and ``-nolinger-noTrainEntropy`` differ only in that flag.
-- ``evsac`` (Table A.7's ``evsac explorer - entropy - 8``) is read as the SAC-trained explorer, like
-  ``explorer-8-sac``; ``oracle8`` (Table 4.7) is ``-oracle-8``; ``blind-agent-explore`` (Tables 4.8-
-  4.10, A.8) is ``blind-octree-explorer`` (Table 4.6 reports the same run under that name);
-  ``voxel-entropy`` without a strength is ``voxel-entropy++100`` (the strength of the explorer built
-  on it).
 """
 
 from __future__ import annotations

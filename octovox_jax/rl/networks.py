@@ -1,31 +1,13 @@
 """Actor and critic networks after ML-Agents' torch ones (``torch_entities/``), in flax.linen.
 
 Observation pytree: a dict of arrays with a leading batch axis. A leaf of rank 2 (``[N, D]``, the
-stacked vector observation ``"state"``) passes through unchanged (no normalization: the thesis
-sets ``normalize: false``); a leaf of rank 4 (``[N, H, W, C]``, the grid sensor ``"grid"``, channels
-last) goes through the visual encoder chosen by ``vis_encode_type``. Blind agents have no grid and
-so no encoder. The encodings are concatenated and passed through ``num_layers`` dense layers of
-``hidden_units`` with Swish (``LinearEncoder``).
-
-- Actor (``SimpleActor``): body -> mean (Kaiming-normal x 0.2, zero bias); a state-independent
-  log standard deviation initialized at 0 (``conditional_sigma=False``, ML-Agents' PPO default).
-- Critic (``ValueNetwork``, PPO's ``separate_critic=True``): its own body, one linear value head
-  per reward signal (extrinsic, curiosity).
-
-Initializers follow ML-Agents: Kaiming-normal with torch's ``nonlinearity="linear"`` (std
-``gain / sqrt(fan_in)``), the visual encoders' dense layer at gain 1.41, torch's default
-``U(+-1/sqrt(fan_in))`` for convolutions, Xavier-uniform for value heads, zero biases elsewhere.
-
-Visual encoders (``vis_encode_type``), with ML-Agents' minimum input side: ``simple`` (2 convs, 20),
-``nature_cnn`` (3 convs, 36), ``resnet`` (IMPALA stacks, 15), ``match3`` (2 small convs, 5),
-``fully_connected`` (1). ML-Agents refuses a smaller image; here the grid is zero-padded at the
-bottom and right up to the minimum (e.g. 27 x 60 -> 36 x 60 for the nature CNN), so that every
-encoder also runs on the panoramic grid and the narrow ``smallcam`` grid.
-
-Convolutions run either as XLA convolutions (``conv_impl="lax"``) or as patches @ kernel
-(``"matmul"``, the same arithmetic); ``"auto"`` takes the matmul form on the CPU, where XLA runs
-convolution gradients inside the training loop's ``while`` loops several times slower than
-outside them (jax-ml/jax#12868), and XLA's convolutions elsewhere.
+stacked vector observation ``"state"``) passes through unchanged (no normalization); a leaf of rank
+4 (``[N, H, W, C]``, the grid sensor ``"grid"``, channels last) goes through the visual encoder of
+``vis_encode_type``, zero-padded at the bottom and right up to that encoder's minimum side. The
+encodings are concatenated and passed through ``num_layers`` Swish layers of ``hidden_units``.
+The actor has a state-independent log standard deviation; the critic has its own body and one
+value head per reward signal. Initializers, the encoders' minimum sides and why ``conv_impl``
+defaults to matmul convolutions on the CPU: docs/ml-agents.md.
 """
 
 from __future__ import annotations

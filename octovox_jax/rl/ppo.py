@@ -44,7 +44,7 @@ MINIBATCHES (scan). ``PPOTrainer.update`` is one such cycle; ``run`` scans it; `
 traced hyperparameters (``PPOHParams``); ``seeds_init_fn`` and ``seeds_chunk_fn`` are the compiled
 seed-vmapped forms the command line uses for ``--num-seeds``. With a ``mesh`` the env batch is split
 across the devices of its ``data`` axis (``shard_map``), parameters are replicated and gradients
-averaged (``pmean``).
+averaged (``pmean``). docs/ml-agents.md has the whole ML-Agents mapping, with SAC's.
 """
 
 from __future__ import annotations
@@ -93,8 +93,8 @@ SCHEDULES = ("linear", "constant")
 class PPOConfig:
     """Static PPO settings (everything that sets a shape or a code path).
 
-    Defaults are the thesis' (run63++100.yaml, Appendix A.6.3); see the module docstring for the
-    ML-Agents mapping.
+    Defaults are the thesis' (run63++100.yaml, thesis Appendix A.6.3); docs/ml-agents.md maps
+    them to ML-Agents' settings.
     """
 
     num_envs: int = 2048  # B: envs stepped in lockstep (over all devices)

@@ -1,36 +1,16 @@
 """Soft Actor-Critic with ML-Agents' settings, replay buffer on device, all under jit.
 
-ML-Agents -> octovox_jax mapping (``ml-agents/trainers/sac``, torch)
-----------------------------------------------------------------------
-- policy: a Gaussian whose log standard deviation is an output of the network
-  (``condition_sigma_on_obs``), clamped to [-20, 2], squashed by ``tanh`` (``tanh_squash``); the
-  env receives ``tanh(u)`` in [-1, 1]; log-probs carry the ``log(1 - tanh(u)^2 + 1e-6)``
-  correction and are summed over the action dimensions;
-- critics: twin Q networks (observation encoders, the action concatenated to the encoding before
-  the hidden layers, ML-Agents' ``encoded_act_size``) and a state-value network V with a target
-  copy, soft-updated with ``tau`` = 0.005 after every gradient step;
-- losses (one gradient step): ``Q_i: 0.5 mean (Q_i(s, a) - (r + gamma (1 - d) V'(s')))^2``;
-  ``V: 0.5 mean (V(s) - (min_i Q_i(s, a~pi) - alpha log pi))^2``; policy: ``mean(alpha log pi -
-  Q_1(s, a~pi))``; entropy coefficient: ``-mean(log alpha (log pi + target))`` with target
-  entropy ``-A`` (``continuous_target_entropy_scale`` 1); ``alpha`` starts at ``init_entcoef``
-  0.5 (ML-Agents' default is 1). Three Adam optimizers (policy; Q and V together; log
-  alpha), learning rate 3e-4, constant by default (ML-Agents' SAC default);
-- ``steps_per_update`` 10: each update cycle steps the B envs ``rollout_length`` times (T x B
-  agent steps) into the buffer, then takes ``T x B / steps_per_update`` gradient steps on
-  minibatches of ``batch_size`` (128) drawn uniformly from the buffer; none until the buffer holds
-  ``max(batch_size, buffer_init_steps)`` transitions;
-- ``buffer_size`` 50000 transitions (ML-Agents' default), a ring of ``C = buffer_size / B`` time
-  steps of all B envs (at least ``T + 1``); a transition's next observation is the next slot's,
-  images stored as uint8 (``rl.storage``);
-- episode ends: a terminal step does not bootstrap; a truncation (the step limit) bootstraps with
-  ``V'`` of the step's own observation (the next slot holds the new episode's first one), the
-  stand-in PPO uses too (``rl.gae``);
-- rewards: the env's reward times ``extrinsic_strength``; gamma 0.99. No curiosity signal.
+A tanh-squashed Gaussian policy, twin Q critics and a state-value network with a soft-updated
+target copy, and a learned entropy coefficient, after ML-Agents' ``trainers/sac``; each update
+steps the B envs ``rollout_length`` times into a device ring buffer, then takes
+``T x B / steps_per_update`` gradient steps on minibatches drawn from it. A truncation bootstraps
+with ``V'`` of the step's own observation, as PPO does (``rl.gae``). docs/ml-agents.md maps every
+ML-Agents setting to a field here and gives the losses.
 
 ``SACTrainer`` has the entry points of ``ppo.PPOTrainer`` (``init``, ``update``, ``run``,
-``train``; compiled ``init_fn``, ``chunk_fn(n)``, ``seeds_init_fn``, ``seeds_chunk_fn(n)``), so the
-command line's host loop, logging, checkpoints, ``--num-seeds`` and ``--resume`` serve both. It
-runs on one device (no mesh).
+``train``; compiled ``init_fn``, ``chunk_fn(n)``, ``seeds_init_fn``, ``seeds_chunk_fn(n)``), so
+one host loop, logging, checkpoints, ``--num-seeds`` and ``--resume`` serve both. It runs on one
+device (no mesh).
 """
 
 from __future__ import annotations
