@@ -1,27 +1,14 @@
 """Export a trained policy (PPO or SAC) to ONNX: ``python -m octovox_jax.export RUN_DIR``.
 
 The graph is built node by node with ``onnx.helper`` from the checkpoint's actor parameters and
-mirrors ``octovox_jax.rl.networks`` (and ``rl.sac.SACActor``) exactly:
-
-- inputs: one per observation key, named as the env names them: ``state`` f32[N, D] and, for agents
-  with the grid sensor, ``grid`` f32[N, H, W, C] channels last (the env's own layout; the graph
-  transposes to NCHW for its convolutions and back before flattening, so the flatten order is
-  JAX's H, W, C);
-- the grid is zero-padded at the bottom and right up to the encoder's minimum side, ``SAME``
-  convolutions pad as XLA does (the odd row or column at the end), LeakyReLU has slope 0.01,
-  Swish is ``x * sigmoid(x)``; the encodings are concatenated in sorted key order;
-- outputs: ``mean`` f32[N, 4] (the Gaussian's mean: PPO's action before its clip, SAC's pre-tanh
-  action), ``action`` f32[N, 4] (the deterministic env action in [-1, 1]: PPO ``clip(mean, -c, c)
-  / c``, SAC ``tanh(mean)``) and ``log_std`` f32[N, 4] (PPO's state-independent parameter, SAC's
-  clamped head) for sampling ``mean + exp(log_std) * noise`` before the same squashing.
-
-The graph reads the observation as ``eval.py``'s policies do: the training rollout's ``uint8``
-rounding of the grid (``rl.storage``, at most 1/510 per value) is not part of it.
-
-The model's ``metadata_props`` document the observation layout (``observation_layout``, JSON: the
-inputs' shapes, the vector observation's stacked parts with their offsets, the grid's channels)
-and the run (``algorithm``, ``agent``, ``scene``, ``env_overrides``, ``network``, ``step``,
-``action_clip``). Needs the ``onnx`` extra (``pip install -e ".[onnx]"``).
+mirrors ``octovox_jax.rl.networks`` (and ``rl.sac.SACActor``) exactly: one input per observation
+key (``state`` f32[N, D], ``grid`` f32[N, H, W, C] channels last, transposed to NCHW inside), the
+grid zero-padded to the encoder's minimum side, ``SAME`` convolutions padded as XLA pads them, the
+encodings concatenated in sorted key order. Outputs ``mean``, ``action`` (PPO
+``clip(mean, -c, c) / c``, SAC ``tanh(mean)``) and ``log_std``, each f32[N, 4]. The graph reads
+the observation as ``eval.py``'s policies do (without the training rollout's uint8 rounding of the
+grid). ``metadata_props`` record the observation layout (``observation_layout``, JSON) and the run.
+Needs the ``onnx`` extra; the README's "ONNX export" section shows its use.
 """
 
 from __future__ import annotations

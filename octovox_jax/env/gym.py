@@ -1,37 +1,17 @@
 """A Gymnasium adapter: one octovox env as a ``gymnasium.Env`` (NumPy in, NumPy out).
 
-For tools that speak the Gymnasium API (Stable-Baselines3, RLlib, ``gymnasium.utils.env_checker``).
-``reset`` and ``step`` are the env's own functions compiled once per adapter; every call moves one
-decision's arrays between host and device, so this is for checking, debugging and single-env
-baselines, not for training at scale (use ``env.wrappers.wrap_for_training`` and ``octovox_jax.rl``
-for that).
+For tools that speak the Gymnasium API (Stable-Baselines3, ``gymnasium.utils.env_checker``), not
+for training at scale: every call moves one decision's arrays between host and device. Actions
+``Box([-1, 1]^4, float32)``; observations ``Dict({"state": f32[D], "grid": f32[27, 60, 4]})``
+(blind agents have no "grid"); ``terminated`` is any terminal state, ``truncated`` the step limit;
+``info`` holds the env's metrics as floats. ``reset(seed=s)`` draws the episode's JAX key from
+``np_random``, so it replays the same episode for the same actions.
 
-Spaces: actions ``Box([-1, 1]^4, float32)`` (forward, lateral, vertical, yaw); observations
-``Dict({"state": Box(f32[D]), "grid": Box(f32[27, 60, 4], in [0, 1])})`` with the shapes of
-``env.observation_size`` (blind agents have no "grid"). ``terminated`` is a collision, the end of
-the scan or any other terminal state; ``truncated`` is the episode's step limit (``max_steps``).
-``info`` holds the env's metrics (``reward/<term>``, ``objects_scanned``, ...) as floats.
-
-Randomness comes from Gymnasium's ``np_random``: each ``reset`` draws the episode's JAX key from
-it, so ``reset(seed=s)`` replays the same episode (layout, spawn, scanner and detector draws) for
-the same actions. gymnasium is an optional dependency (the ``test`` extra).
-
-``OctovoxVectorEnv`` is the batched JAX env (``wrappers.wrap_for_training``) behind
-``gymnasium.vector.VectorEnv``: one jitted call steps every env, NumPy batches in and out. It resets
-an ended episode within the same step (``AutoresetMode.SAME_STEP``), as the trainers' wrapper does:
-after a step that ends an episode, that env's observation is the new episode's first one, while
-its reward, ``terminated``/``truncated`` and ``info`` metrics belong to the finished transition, and
-``info["final_info"]`` (masked by ``info["_final_info"]``) holds the finished episode's in-depth
-metrics. ``info["final_obs"]`` is not provided: the batched env never observes the final pose (that
-would cost a second ray fan per step).
-
-Importing this module registers one id per scene, ``octovox/<scene>-v0``
-(``octovox/island-large-v0``, ``octovox/island-small-v0``, ...), with the agent and env overrides
-as keywords:
-``gymnasium.make("octovox/island-small-v0", agent="explorer-8")`` and
-``gymnasium.make_vec("octovox/island-small-v0", num_envs=64, agent="explorer-8")`` (the latter
-builds an ``OctovoxVectorEnv``). ``gymnasium.make("octovox_jax.env.gym:octovox/island-small-v0")``
-imports it on the way.
+``OctovoxVectorEnv`` is the batched JAX env behind ``gymnasium.vector.VectorEnv``, resetting an
+ended episode within the same step (``AutoresetMode.SAME_STEP``; the finished episode's metrics in
+``info["final_info"]``, no ``final_obs``). Importing this module registers ``octovox/<scene>-v0``
+for every scene, with the agent and env overrides as keywords. The README's "Gymnasium" section
+has examples. gymnasium is an optional dependency (the ``test`` extra).
 """
 
 from __future__ import annotations

@@ -12,19 +12,10 @@ Conventions:
     * A goal or coverage level that was never reached is *missing*: ``-1`` as a decision index,
       ``NaN`` as a time in the per-episode arrays, ``None`` in summaries, never zero.
 
-DARPA obj-goal (thesis §3.8.1, Table 4.7): goal ``i`` (1-based) is reached when the number of
-completed objects first reaches ``i`` (in the sequential darpa-obj scene one object is visible at a
-time, so that is the i-th object). "Time to goal i" is the time from goal ``i - 1`` (the spawn for
-i = 1) to goal ``i``, as in Table 4.7 whose "Avg. Time to Goal" is the mean of the three intervals
-(explorer-entropy-8: 82, 106, 80 -> 89); "total time" is the time at the last goal. Seconds per
-metre of an interval is its time over the goal's spawn distance from the drone's start, as the Unity
-code's ``collectionMeters`` (the goal's distance from the spawn pivot, which is the drone's start
-position); "Avg. s/m btw. Goals" is the mean of the reached intervals' s/m. The same ratio over the
-path flown in the interval is kept as ``s_per_m_path`` (docs/rewards.md).
-
-DARPA env-goal (Table 4.8): the time to 10 %, 20 %, ..., 100 % coverage of the lower half of the
-volume ("TTC"), the first decision at which the coverage reaches the level (minus ``tol``, so that a
-float sum that lands one ulp under 1.0 still counts as full coverage).
+DARPA obj-goal: goal ``i`` is reached when the completed-object count first reaches ``i``; "time to
+goal i" runs from goal ``i - 1`` (the spawn for i = 1). DARPA env-goal: the time to each 10 % level
+of lower-half coverage ("TTC"). docs/evaluation.md gives both tests' definitions with the thesis'
+tables they reproduce.
 """
 
 from __future__ import annotations

@@ -1,26 +1,12 @@
 """The experiment rows: each a declarative training run (or a baseline) and the thesis' numbers.
 
 A row is what one line of a thesis result table needs: the agent (a thesis run name), the scene,
-the budget (the thesis trained every agent for 30M env steps, Appendix A.6.3), the number of
-seeds, any setting that differs from the defaults (an ablation switches one mechanism), and the
-numbers the thesis published for that line, so the report can put ours beside them.
-
-The thesis' columns, as named here (values are per episode):
-    episode_length_pct        "Episode Length %"
-    objects_scanned           "(Average) Total Objects Scanned"
-    objects_scanned_sd        its "Standard Deviation"
-    leaves_visited            "Octree Leaf Nodes Visited"
-    leaves_visited_pct        "Octree Leaf Nodes Visited %" (over 4000 / 500 / 62.5 leaves)
-    visited_volume            "Visited Volume (m^3)" (the thesis' figure: leaves x leaf edge)
-    f1                        "F1-score" (Table 4.5)
-
-DARPA columns (``darpa_thesis``; seconds of simulated time, Tables 4.7 and 4.8):
-    time_to_goal_1..3, avg_time_to_goal, avg_s_per_m     obj-goal
-    ttc_10, ttc_20, ttc_30, ttc_100                      env-goal
-
-A row with ``same_as`` is the same agent and setup as another row under another thesis name (the
-thesis' ``explorer-8`` of Tables 4.11 and 4.12 is ``explorer-entropy-8``, identical config): it is
-never trained, and the report shows that row's result beside this row's thesis numbers.
+the budget (the thesis trained every agent for 30M env steps, thesis Appendix A.6.3), the number
+of seeds, any setting that differs from the defaults (an ablation switches one mechanism), and the
+numbers the thesis published for that line (``thesis``, ``darpa_thesis``), so the report can put
+ours beside them. A row with ``same_as`` is another row's agent and setup under a second thesis
+name: it is never trained. docs/agents.md lists the rows by thesis table and names the thesis'
+columns.
 """
 
 from __future__ import annotations

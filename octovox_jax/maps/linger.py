@@ -1,17 +1,9 @@
 """Linger (thesis §3.5.3, eq. 3.7): how long the drone has stayed in one octree leaf.
 
-Follows mbaske's ``DroneAgent.IsNewGridPosition`` (github.com/mbaske/ml-explorer-drone,
-``UnityEnv/Assets/Drone/Scripts/DroneAgent.cs``): an integer ``lingerCount`` goes up by one per
-decision while the drone stays in the same leaf (capped at 200), drops to 0 on the decision it
-enters a new leaf, and the linger value is ``t_n = lingerCount / 100``, so t_n grows by 0.01 per
-decision within [0, 2]. Keeping the integer count (not a float sum) makes t_n exact after any
-number of steps. The leaf is the coverage octree's leaf (``octree.leaf_index``), as the thesis says
-("resets when the agent moves to a new octree node"); mbaske rounds to a grid centred on multiples
-of the leaf edge instead.
-
-The thesis tables' "lingered penalty count" is not defined in the text; we report the integer count
-itself (0 .. 200 by default) as ``linger_count``, which is what a Unity StatsRecorder of
-``lingerCount`` averaged over an episode would print.
+As mbaske's ``DroneAgent.IsNewGridPosition``: an integer ``lingerCount`` goes up by one per
+decision while the drone stays in the same coverage-octree leaf (capped at 200) and drops to 0 when
+it enters a new one; ``t_n = lingerCount / 100`` in [0, 2]. The count itself is reported as
+``linger_count``. docs/octree.md gives the sources and the thesis' reading.
 """
 
 from __future__ import annotations

@@ -1,38 +1,16 @@
-"""The dense coverage octree (thesis §3.3.3).
+"""The dense coverage octree (thesis §3.3.3), mbaske's pointer octree rebuilt on dense arrays.
 
-The thesis took its octree from mbaske's Explorer Drone (github.com/mbaske/ml-explorer-drone,
-``UnityEnv/Assets/Drone/Scripts/{Octree,OctreeNode,DroneData,DroneAgent}.cs``), a pointer octree
-adapted from Nition/UnityOctree. Here it is rebuilt on dense arrays, with no pointers:
-
-* Only the leaves carry information, so the state is a dense **leaf grid** over the scene volume
-  ``[0, size)`` with ``ceil(size / leaf)`` leaves per axis. Coarser levels (the region nodes) are
-  derived from it by max pooling by 2 (``octree_levels``) instead of being stored: no step-path
-  consumer reads them, so storing them would only cost memory.
-* mbaske's leaf node has two kinds of content: *points* (``PointType.DronePos``, ``ScanPoint``,
-  ``ScanOutOfRange``) and an ``IntersectCount``, the number of scan rays whose segment crossed the
-  leaf (``OctreeNode.Intersect``: ``Bounds.IntersectRay`` with ``d <= distance``). We keep both: a
-  uint8 **state** per leaf (which kinds of marks it received, by precedence, below) and an int32
-  **hits** count (the IntersectCount), plus a bool **scan** flag (the leaf holds a scan point, kept
-  apart because "visited" outranks it in the state but the scan-leaf metric needs it).
-
-Leaf states and their precedence. A leaf's state is the *maximum* code it has ever been marked with,
-so an update is order-independent (a scatter-max) and a state never goes back::
+The state is the leaf grid over ``[0, size)`` (``ceil(size / leaf)`` leaves per axis); coarser
+levels are max-pooled from it on demand (``octree_levels``). Per leaf: a uint8 ``state``, the
+highest mark it ever received, so an update is an order-independent scatter-max::
 
     UNKNOWN (0) < EMPTY (1) < OUT_OF_RANGE (2) < SCAN_POINT (3) < VISITED (4)
 
-    EMPTY         a ray crossed the leaf (seen free space)
-    OUT_OF_RANGE  a ray that hit nothing ended here, at the look radius (mbaske's ScanOutOfRange)
-    SCAN_POINT    a ray hit a surface (obstacle, wall or object) here (mbaske's ScanPoint)
-    VISITED       the drone has been in this leaf (mbaske's DronePos)
-
-Rationale: the drone's own presence is the strongest knowledge of a leaf; a surface point says more
-than free space; an out-of-range end marks the frontier of what was seen, so it outranks a plain
-crossing. A leaf is **known** when its state is not UNKNOWN (mbaske's ``GetLeafNodesAt`` keeps the
-leaves with ``IntersectCount > 0 || hasPoints``, which is the same set).
-
-Each decision the env casts ``num_rays`` (26) Fibonacci-sphere rays from the drone and calls
-``octree_update``. mbaske casts one agent-aimed scan ray per step; the thesis' drone scans
-panoramically, hence the ray fan. Everything is per env (unbatched), jit-safe and static-shaped.
+an int32 ``hits`` count (scan rays whose segment crossed the leaf, mbaske's IntersectCount) and a
+bool ``scan`` flag (the leaf holds a scan point). A leaf is *known* when its state is not UNKNOWN.
+Each decision the env casts 26 Fibonacci-sphere rays and calls ``octree_update``. Per env
+(unbatched), jit-safe, static shapes. docs/octree.md says what each mark means and why the states
+are ranked so.
 """
 
 from __future__ import annotations

@@ -1,27 +1,11 @@
 """Drone collisions against the scene bank's occupancy grid (jit-safe, vmappable, static shapes).
 
-Obstacles and objects of interest are not MuJoCo geoms (every MJX contact pair costs solver work
-in every env); instead, every physics step, the drone's upright capsule is tested against
-the world cells it could touch.
-
-Exact capsule-cell test. The capsule is upright: the segment from c - (0, 0, h) to c + (0, 0, h),
-h = height / 2 - radius, swept by a sphere of radius r. A cell [lo, lo + pitch) overlaps it iff the
-distance from the cell box to the segment is < r. Because the segment is axis-aligned, that distance
-separates per axis: gx = max(lo_x - c_x, 0, c_x - hi_x), gy likewise, and along z the gap between
-the intervals [c_z - h, c_z + h] and [lo_z, hi_z]; the distance is sqrt(gx^2 + gy^2 + gz^2).
-Touching exactly (distance == r) is not a hit.
-
-Sweeping. A physics step moves the capsule from p0 to p1. The step function checks S poses
-p0 + (k / S) (p1 - p0), k = 1..S (k = 0 was the previous step's last pose), spaced at most
-``sample_spacing`` apart (longer motions are truncated, see DroneConfig). The union of capsules at
-poses s apart covers the swept volume except for slivers at most r - sqrt(r^2 - s^2 / 4) deep
-(3 mm at r = 0.4 m, s = 0.1 m), so a drone can only graze past a cell by less than that, and can
-never cross a cell, however thin the wall.
-
-Cells are gathered once per step from the box that bounds all S poses; the box has a static number
-of cells per axis, ``ceil((2 * extent + span) / pitch) + 1``, and the grid is indexed as
-``occ[layout, i, j, k]`` so no layout is copied per env. Cells outside the grid are empty (indices
-are clipped for the gather and masked).
+Obstacles and objects are not MuJoCo geoms (every MJX contact pair costs solver work in every
+env); every physics step the drone's upright capsule is tested exactly against the world cells it
+could touch, at S poses along its motion spaced at most ``sample_spacing`` apart, so it can never
+cross a cell, however thin the wall. The cells come from one static-size box around all S poses,
+indexed as ``occ[layout, i, j, k]`` (no layout copied per env). docs/physics.md gives the
+capsule-cell distance and the bound on what a sweep can miss.
 """
 
 from __future__ import annotations

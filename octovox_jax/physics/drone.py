@@ -1,39 +1,17 @@
 """The MJX drone: Unity-equivalent actuation, MJX contacts with ground and walls, grid collisions.
 
-Frames and conventions. World: metres, z up, the scene box is [0, size). The body frame is the world
-frame turned by the yaw psi about +z (roll and pitch have no DOF): body +x is forward, +y is left,
-+z is up. The action is a = (forward, lateral, vertical, turn) in [-1, 1]^4; positive lateral moves
-left (+y body) and positive turn raises the yaw (counter-clockwise seen from above). Unity is
-left-handed (x right, y up, z forward), so its "right" is our -lateral and its positive turn is our
-negative yaw; a learned policy does not care, and every part of octovox_jax uses the convention
-here.
+World: metres, z up; the body frame is the world frame turned by the yaw about +z (no roll or
+pitch): body +x forward, +y left, +z up. The action is (forward, lateral, vertical, turn) in
+[-1, 1]^4; positive lateral moves left, positive turn raises the yaw (counter-clockwise from above).
 
-Unity actuation, per physics step (thesis eq. 3.2-3.3). In Unity terms, every FixedUpdate
-adds a body-frame velocity change eta1 * move_speed * a_xyz and a yaw-rate change
-clip(beta * turn, -1, 1) * eta2 (ForceMode.VelocityChange: no mass or inertia involved). PhysX then
-runs one simulation step of dt; from its sources (Sc::BodySim::updateForces adds the velocity
-changes, Dy::bodyCoreComputeUnconstrainedVelocity damps and clamps, Dy::integrateCore moves):
-
-    v <- v + dv                                  velocity-change impulses, added to the velocity
-    v <- v * max(0, 1 - c_lin * dt)              linear damping ("drag"), a first-order factor
-    w <- w * max(0, 1 - c_ang * dt)              angular damping
-    v, w clamped to maxLinearVelocity / maxAngularVelocity (by magnitude)
-    contact constraints solved on (v, w)
-    x <- x + v * dt, yaw <- yaw + w_z * dt       semi-implicit position update
-
-(the damping factor is PhysX's ``1 - damping * dt`` clamped at 0; it is *not* exp(-c dt), and it is
-applied after the impulse). With dv = 0.1 * 2 = 0.2 m/s, c_lin = 2 /s, dt = 0.02 s, full forward
-input converges to v* = dv (1 - c dt) / (c dt) = 4.8 m/s as read after each step (5.0 m/s right
-after the impulse); full turn gives 0.05 * 0.99 / 0.01 = 4.95 rad/s.
-
-In MJX. The model has no damping and no gravity, so the smooth dynamics are qacc = M^-1 qfrc_applied
-with a constant diagonal M = diag(m, m, m, I_zz). Each step we compute the PhysX target velocity u =
-clamp(damp(qvel + dv)) and apply qfrc_applied = M (u - qvel) / dt: MuJoCo's Euler step then gives
-qvel' = u exactly in free flight, the Newton solver adds the ground/wall contact response on top
-(PhysX's contact solve), and qpos' = qpos + dt qvel' is PhysX's position update. The kinematic mode
-(eq. 3.4-3.5) uses the same machinery with u = the commanded velocity, so it has no momentum.
-
-Obstacles and objects are checked against the occupancy grid every physics step (collision.py).
+Each physics step reproduces Unity's PhysX update (thesis eq. 3.2-3.3): a body-frame velocity
+change, first-order damping ``max(0, 1 - c dt)``, the speed clamps, then the contact solve and a
+semi-implicit position update. In MJX the target velocity u is imposed through ``qfrc_applied =
+M (u - qvel) / dt`` on a model without damping or gravity, so MuJoCo's Euler step gives u exactly
+in free flight and adds the ground/wall contacts. The kinematic mode (thesis eq. 3.4-3.5) uses
+u = the commanded velocity. Obstacles and objects are checked against the occupancy grid every
+physics step (``collision.py``). docs/physics.md derives the update from PhysX's sources and
+converts between Unity's left-handed frame and ours.
 """
 
 from __future__ import annotations

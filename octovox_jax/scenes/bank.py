@@ -1,35 +1,15 @@
 """The scene bank: many randomized layouts of one scene as dense device arrays.
 
-This module holds the *contract* between the host-side scene builder and everything that runs on the
-step path (physics collisions, ray fan, scanner, octree, detector). The builder (``build_bank``) is
-host-only NumPy; the arrays it returns are shared by every env and never copied per env: an env only
-carries the integer index of its layout.
+The contract between the host-side builder (``build_bank``, NumPy) and everything on the step path
+(collisions, ray fan, scanner, octree, detector). The arrays are shared by every env and never
+copied per env: an env carries only the integer index of its layout.
 
-Frames and units: metres, z up. The scene volume is the axis-aligned box ``[0, size)``; the ground
-is the plane z = 0. Occupancy cell (i, j, k) spans ``[i, i + 1) * pitch`` along x (likewise y, z).
-The boundary walls are the outer ring of cells in x and y over the whole height; there is no
-ceiling row and no ground row (the ground is the plane z = 0 under cell row k = 0).
-
-Material codes in ``occ`` (uint8):
-    0            empty
-    1            boundary wall (the scene's outer walls)
-    2            obstacle (stones, trees, houses, ... anything that is not an object of interest)
-    3 + k        object of interest in slot k (0 <= k < max_objects): a cell that holds any part
-                 of the object's solid (so collisions and occlusion see the object's whole body)
-
-With respawn (``SceneInfo.reserve_objects`` = R > 0) the last R slots are reserves, placed with the
-same rules as the others and painted with their own codes; an env shows them one at a time as
-objects are completed (docs/respawn.md). Collisions, rays and the scanner ignore inactive slots.
-
-Objects of interest are voxelized at their own pitch (``asset_pitch``: longest axis / 16 by
-default), which is usually finer than the world pitch. An asset's voxel list is its outer shell (the
-voxels a scanner can see), in C order of its local grid; ``vox_pos[l, k]`` holds those voxels'
-world centres. ``asset_grid`` maps a cell of an asset's local voxel grid to the index of that voxel
-in the list (-1 for empty cells and for buried cells inside the solid), so a ray that reaches a
-world cell coded 3 + k can find the exact voxel it hit: transform the point into the object's frame
-(``obj_pos``, ``obj_yaw``) and index ``asset_grid[obj_asset[layout, k]]``. Local cell (a, b, c)
-spans ``asset_origin + [a, a + 1) * asset_pitch`` (likewise b, c), and
-``world = obj_pos + Rz(obj_yaw) @ local``.
+Metres, z up, the scene is the box ``[0, size)`` over the ground plane z = 0; occupancy cell
+(i, j, k) spans ``[i, i + 1) * pitch`` along x (likewise y, z). ``occ`` codes: 0 empty, 1 boundary
+wall (the outer ring of cells in x and y), 2 obstacle, 3 + k object slot k (with respawn the last
+``SceneInfo.reserve_objects`` slots are reserves, docs/respawn.md). Objects keep their own voxel
+grids: ``asset_grid`` maps a local cell to its index in the asset's shell-voxel list (-1 for empty
+and buried cells), ``world = obj_pos + Rz(obj_yaw) @ local``. docs/scenes.md has the full layout.
 """
 
 from __future__ import annotations

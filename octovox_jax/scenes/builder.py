@@ -1,27 +1,9 @@
 """Sampling and rasterizing L randomized layouts of a scene into a ``SceneBank`` (host-only NumPy).
 
-Per layout, in this order (thesis §3.5.2: positions and yaws of every asset and of the
-drone are re-randomized):
-
-1. the drone spawn: capsule centre uniform in the spawn region and height range, yaw uniform;
-2. obstacles, one instance at a time but vectorized over all layouts: uniform scale, yaw and
-   position, with footprint circles kept ``obstacle_gap`` apart, inside their region and
-   ``spawn.clearance`` away from the spawn (rejection sampling);
-3. obstacles are rasterized (code 2), then the boundary walls (code 1, the outer ring of cells in x
-   and y over the whole height; the ground is the plane z = 0 and there is no ceiling row);
-4. objects of interest, slot by slot: xy distance from the spawn uniform in ``objects.distance``,
-   direction and yaw uniform; a candidate is accepted when its footprint cells are at least
-   ``objects.gap`` (rounded up to cells) from every occupied column, including earlier objects, and
-   ``spawn.clearance`` from the spawn; it is rasterized with code 3 + k. With respawn on, the
-   ``respawn.reserve`` reserve slots follow the ``objects.count`` slots under the same rules (so
-   they overlap nothing either, each with its own code), and are shown by the env one at a time
-   (docs/respawn.md).
-
-Rasterization is exact and vectorized: each asset is voxelized once in its own frame; a world cell
-is occupied when it overlaps (with positive volume) one of the asset's solid voxels after the
-instance's scale, yaw and position (a separating-axis test of the yawed voxel box against the
-cells of its bounding box), evaluated for all layouts at once. The voxel solid contains the mesh
-(its surface voxels hold the surface), so the occupied cells contain every part of the mesh.
+Per layout: the drone spawn, then the obstacles (rejection-sampled, vectorized over layouts), their
+rasterization and the boundary walls, then the objects slot by slot (and the respawn reserves under
+the same rules). Rasterization is an exact separating-axis test of each yawed asset voxel against
+the world cells, for all layouts at once. docs/scenes.md gives the order and the placement rules.
 """
 
 from __future__ import annotations

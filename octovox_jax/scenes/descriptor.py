@@ -1,48 +1,10 @@
 """Scene descriptors: the JSON files ``scenes/<name>.json`` and their frozen dataclasses.
 
-A descriptor says what a scene is made of and how its layouts are randomized; ``build_bank`` turns
-it into dense arrays. Format (metres; yaws are always uniform in [-pi, pi) and not configured; the
-``//`` comments are for this docstring only, JSON has none):
-
-.. code-block:: json
-
-    {
-      "name": "island-large",
-      "description": "free text",
-      "size": [160, 160, 20],          // scene volume [0, size), z up
-      "pitch": 1.0,                    // world occupancy cell edge
-      "sensor_radius": 16,             // grid-sensor range
-      "mode": "objects",               // "objects" | "sequential" | "coverage"
-      "num_layouts": 256,              // default L
-      "obstacle_gap": 0.5,             // free metres between obstacle footprints (circles)
-      "obstacles": [                   // groups of static obstacles, placed first
-        {"asset": "stone-1", "count": 10, "scale": [0.8, 2.0], "region": [[2, 2], [158, 158]]}
-      ],
-      "objects": {                     // objects of interest, one slot each
-        "assets": ["bus", "car"],      // VOC-class assets
-        "count": 6,                    // K slots
-        "pick": "random",              // "random": each slot draws an asset; "cycle": assets[k % n]
-        "distance": [5, 50],           // xy distance from the spawn to the object's origin
-        "gap": 1.0,                    // free metres around each object (cells are kept apart)
-        "region": [[2, 2], [158, 158]] // xy box the whole object must lie in (default: interior)
-      },
-      "spawn": {
-        "region": [[40, 40], [120, 120]], // xy box of the drone spawn
-        "height": [1.5, 3.0],          // capsule centre height range
-        "clearance": 3.0,              // xy metres kept free of obstacles and objects
-        "capsule_radius": 0.4, "capsule_height": 1.5  // the drone's collider (total height)
-      },
-      "respawn": {                     // optional, mode "objects" only (docs/respawn.md)
-        "on": true,                    // a new object appears when one is fully scanned
-        "reserve": 20,                 // reserve slots placed by the builder (objects' rules)
-        "min_distance": 5.0,           // xy metres from the completed object, when possible
-        "destroy_after_s": 5.0         // a completed object disappears this long after
-      }
-    }
-
-``region`` defaults to the interior (inside the one-cell boundary walls). Unknown keys are an error,
-so a typo never silently falls back to a default. Without ``respawn`` (or with ``"on": false``) a
-scene has no reserve slots: its ``objects.count`` objects are all there is.
+A descriptor says what a scene is made of (size, pitch, sensor radius, mode, obstacle groups,
+objects of interest, spawn region, optional respawn) and how its layouts are randomized;
+``build_bank`` turns it into dense arrays. docs/scenes.md gives the format, key by key. Unknown keys
+are an error, so a typo never silently falls back to a default; every error is one line naming the
+file and the key.
 """
 
 from __future__ import annotations

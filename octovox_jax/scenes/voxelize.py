@@ -1,27 +1,11 @@
 """Voxelization of asset meshes: exact surface cells, filled solid and the visible outer shell.
 
-A cell is a *surface* cell when its closed box intersects a triangle (the thesis: "a 1 is assigned
-if the voxel is intersected with a triangle"); the test is the separating-axis triangle/box overlap
-test (Akenine-Moeller), vectorized over (triangle, candidate cell) pairs. A closed surface's cells
-separate inside from outside for face-connected (6-connected) paths, so flood-filling the outside
-gives the *solid*. The *shell* is the part of the solid that touches the outside (26-neighbourhood):
-the voxels a scanner can see. Faces buried inside an asset (a leg running into a body) never show.
-
-Asset grids (``voxelize``): ``resolution`` cells along the asset's longest axis (16 by default, as
-the thesis' voxelizer), the same number along the other axes, centred on the mesh's bounding box
-in x and y and starting at its bottom in z.
-The pitch is enlarged by ``pad`` (0.1%) and the grid shifted by ``shift`` pitches so that no
-axis-aligned face lies exactly on a cell boundary (a face on a boundary touches two cells and would
-give a double layer).
-
-Voxel sets (``voxel_set``): ``"shell"`` keeps every shell voxel (above). ``"unity"`` keeps the
-thesis' Unity selection (``unity_selection``, docs/completion.md): the solid cells at the two ends
-of each run of the solid along the model's forward axis, which is Unity's z (Unity is y up, z
-forward) and the asset frame's +x here. It is a subset of the shell, so the bank's voxel lists
-stay the shell's and the env leaves the other voxels out (``asset_voxel_set``).
-
-Results are cached on disk (``$OCTOVOX_CACHE`` or ``~/.cache/octovox_jax``) under a key that hashes
-the mesh bytes and the settings; an unreadable cache file is rebuilt.
+Surface cells are those whose box intersects a triangle (a separating-axis triangle/box test);
+flood-filling the outside gives the solid, and the shell is the solid's part that touches the
+outside (the voxels a scanner can see). ``voxel_set`` "shell" counts every shell voxel, "unity" the
+thesis' Unity selection (``unity_selection``). Results are cached on disk (``$OCTOVOX_CACHE`` or
+``~/.cache/octovox_jax``) under a hash of the mesh bytes and the settings. docs/scenes.md explains
+the grid placement; docs/completion.md why the voxel set matters.
 """
 
 from __future__ import annotations

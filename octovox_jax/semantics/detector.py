@@ -1,31 +1,14 @@
-"""The simulated object detector (thesis §3.3.4).
+"""The simulated object detector (thesis §3.3.4), in place of the thesis' YOLO on a forward camera.
 
-The thesis ran YOLO on a forward camera. No renderer and no YOLO weights exist here, so the detector
-is simulated on the grid sensor's ray fan: a forward camera frustum (60 x 45 degrees by default,
-a 4:3 camera; the thesis' monocular cameras are "limited to 60 degrees of view") selects fan cells;
-an object is detected when at least ``min_cells`` of its cells are visible in the frustum; its
-reported class is right with a probability that falls with distance and with the hidden part of
-the object, otherwise a confusable VOC class drawn from a fixed confusion table (bus/car/train,
-cow/horse/sheep, ...). That reproduces the temporal inconsistency (the same object labelled
-differently as the viewpoint changes) that semantic curiosity and semantic entropy feed on.
-
-Hidden fraction. The true unoccluded footprint of an object would need a second, occlusion-free
-ray fan; instead the detector estimates it from the fan it has (or takes ``full_cells`` from the
-caller if it knows better):
-
-* cells of the object outside the camera frustum are hidden (truncated by the image border);
-  the fan is panoramic, so they are counted exactly;
-* cells hidden behind a nearer occluder are estimated by the object's *occlusion border*: every
-  pair (visible cell of the object, 4-neighbour cell not of the object whose hit is nearer than the
-  object's by more than ``occluder_margin``) counts one hidden cell, the silhouette continuing
-  behind the occluder. Neighbours that hit nothing or something farther are a true silhouette
-  edge and count nothing.
-
-So ``hidden = (n_total - n_visible + n_occluded) / (n_total + n_occluded)``, 0 for an object seen
-whole in the frustum, near 1 for a sliver peeking out from behind a stone.
-
-Probability of the right label, with d the mean distance of the visible cells and h the hidden
-fraction: ``p = clip(p_near - dist_slope * max(0, d - d_near) - hidden_slope * h, p_floor, 1)``.
+Works on the grid sensor's ray fan: a forward camera frustum (60 x 45 degrees by default) selects
+fan cells; an object is detected when at least ``min_cells`` of its cells are visible in it. The
+reported class is right with probability
+``p = clip(p_near - dist_slope * max(0, d - d_near) - hidden_slope * h, p_floor, 1)`` (d the mean
+distance of the visible cells, h the hidden fraction), otherwise a confusable VOC class from a fixed
+confusion table, which gives the label flicker semantic curiosity and entropy feed on. The hidden
+fraction counts cells outside the frustum exactly and estimates occluded ones from the object's
+occlusion border: ``hidden = (n_total - n_visible + n_occluded) / (n_total + n_occluded)``.
+docs/semantics.md explains the estimate.
 """
 
 from __future__ import annotations

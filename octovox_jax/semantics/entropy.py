@@ -1,23 +1,11 @@
 """Temporal semantic buffer, class density and semantic entropy (thesis §3.3.4, §3.5.3).
 
-The thesis keeps a short-term memory of what the object detector reported over the last N = 10
-decisions (the "temporal buffer", also called semantic map M^Sem) and derives from it:
-
-* the *rationalized class density* e (the thesis' ``RationalizedClassEntropy``): following
-  the thesis text ("the semantic map allows the agent collect the number of classes
-  detected by the object detector over the past N timesteps"), e is the mean over the buffer's N
-  decisions of the number of distinct classes detected at each decision. Decisions before the
-  first one (right after a reset) count as "nothing detected", so e ramps up over N decisions, as
-  a buffer of fixed length M does.
-* the lingering penalty strength ``S_LIN = 1 / (1 + e^2)`` (eq. 3.8; the env applies it only for
-  semantic-entropy agents, 1 otherwise).
-* the Shannon entropy ``H = -sum_c p_c log p_c`` of the labels in the buffer (eq. 3.1), p_c the
-  share of class c among all detections of the last N decisions: a metric.
-
-Eq. 3.9 as printed, ``e = sum_{i in M} (M_t[i] - M_{t-1}[i])``, read literally with M_t[i] the
-class count of buffer slot i, telescopes to (classes at the newest decision) - (classes at the
-decision that just left the buffer). That change is available as ``class_density_change`` for
-anyone who wants the literal reading; the defaults use the text's definition above.
+The buffer holds the detector's labels of the last N = 10 decisions. From it: the rationalized
+class density e, the mean over the N decisions of the number of distinct classes detected (the
+thesis text's definition; decisions before the first count as nothing detected, so e ramps up);
+the lingering penalty strength ``S_LIN = 1 / (1 + e^2)`` (thesis eq. 3.8); and the Shannon entropy
+of the buffer's labels (thesis eq. 3.1), a metric. ``class_density_change`` is thesis eq. 3.9 read
+literally; docs/semantics.md says why the defaults follow the text instead.
 """
 
 from __future__ import annotations

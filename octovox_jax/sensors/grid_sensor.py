@@ -1,25 +1,12 @@
 """The spherical grid sensor (thesis §3.3.2, mbaske's 3D grid sensor) as a vmapped ray fan.
 
-Geometry follows mbaske's ``GridSensorComponent3D``: cells of ``cell_arc`` degrees, the longitude
-range [-lon_angle, +lon_angle] and latitude range [-lat_south, +lat_north] padded symmetrically to a
-whole number of cells, one ray through the centre of each cell. The fan is attached to the drone's
-yaw only (the drone stays upright). Image layout: row 0 is the northernmost latitude (up), column 0
-the leftmost longitude; longitude grows to the right (clockwise seen from above, as Unity's
-left-handed ``AngleAxis(lon, up)``), so the forward direction is the centre column boundary.
-
-Channels (last axis): 0 boundary, 1 obstacle (distance coded: near 1, far 0, mbaske's weighted
-curve), 2 voxel (1 where the ray hits an unscanned object voxel; all zero without voxel vision),
-3 object (1 where the ray hits any part of an object of interest).
-
-Sampling (``GridSensorConfig.sampling``). "centre" is the bare fan: a cell sees what its centre
-ray hits, so an object narrower than a cell (6 degrees: 0.84 m at 8 m) that falls between ray
-centres is invisible. "projected" (the default) adds mbaske's approach of projecting points of
-every detected object into the cells (his sensor samples points on each collider): every voxel
-centre of every active object is projected into its cell and registers there when it is within
-range and not behind the cell ray's first hit by more than ``depth_tolerance`` voxel edges. A cell
-that the ray saw as no object but where a voxel registers reads as that object (code, obj, vox,
-and the voxel's distance), and the voxel channel lights where an unscanned voxel registers.
-docs/grid-sensor.md gives the design, its error modes and the measurements.
+Cells of ``cell_arc`` degrees over a longitude and latitude range, one ray through each cell
+centre, turned by the drone's yaw only. Image f32[H, W, 4]: row 0 is the northernmost latitude,
+column 0 the leftmost longitude (longitude grows clockwise seen from above); channels 0 boundary,
+1 obstacle (distance coded: near 1, far 0), 2 unscanned object voxel (zero without voxel vision),
+3 object. ``sampling="projected"`` (the default) also projects every active object's voxels into
+their cells, so objects narrower than a cell stay visible; ``"centre"`` is the bare fan.
+docs/sensors.md gives the geometry, docs/grid-sensor.md the projection's design and measurements.
 """
 
 from __future__ import annotations

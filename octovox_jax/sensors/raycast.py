@@ -1,41 +1,11 @@
 """Ray casting against the scene bank: exact first hits on voxel geometry, skipping empty space.
 
-Geometry. Static geometry (boundary walls, obstacles) is the bank's occupancy grid: a cell coded 1
-or 2 is a solid axis-aligned box. Objects of interest are their own voxel grids (``asset_grid``)
-placed by ``obj_pos`` / ``obj_yaw``; a ray hits an object when it enters one of the object's
-surface-voxel cubes, so it reports the exact voxel it hits and passes by an object whose world cells
-it only clips. The scene volume closes the world: the ground (z = 0) reads as ``floor_code``, the
-sides as ``side_code``, the top as ``ceiling_code`` (0: open sky, nothing hit).
-
-Algorithm (one env, unbatched; vmapped over envs with per-env layout ids):
-
-1. Static march. ``build_ray_accel`` derives, once at bank-load time, a uint8 Chebyshev distance
-   grid per layout (cells to the nearest static cell; same shape as ``occ``, shared by all envs).
-   Every cell within Chebyshev distance d - 1 of a cell at distance d is empty, so a ray in that
-   cell jumps straight to the exit of the free cube [c - (d - 1), c + d): one gather and a slab exit
-   per step, at least one cell per step, often many, never past a surface; hit distances are exact
-   face crossings. The one-cell outer ring of boundary wall is not in the grid: it is the open box's
-   faces, met analytically, like the ground, so rays along a wall do not creep cell by cell.
-   ``coarse_iters`` steps run for every ray; rays still undecided (grazing stones) are compacted
-   into ``tail_budget`` slots that get ``tail_iters`` more steps.
-2. Objects. Every ray is slab-tested against the tight local-frame voxel box of every active
-   object; the (ray, object) pairs entered before the static hit are compacted into
-   ``pair_budget`` slots and marched through the object's voxel grid with the same free-cube steps
-   on a per-asset Chebyshev grid. A ray's nearest object hit wins over its static hit when nearer.
-
-Speed (XLA CPU, where fusion decides everything). A march step is one loop fusion: the only per-ray
-state carried through the loop is one float (the distance, negated for a hit), and directions are
-recomputed in the loop body from a shared table and the per-env yaw (``yaw`` argument) rather than
-read from per-ray arrays. Per-object work is elementwise per object (no reductions over a small
-axis, no [K, R] stacks, no reciprocals shared between consumers, each of which XLA CPU turns into
-unvectorized loops or materialized float arrays), prefix sums are blockwise matmuls, and results
-that feed several consumers are materialized once (``materialize``).
-
-Budgets. All iteration counts and budgets are static. A ray that they cannot decide (more than
-``tail_budget`` grazing rays in one call, more object pairs than ``pair_budget``, an object pair
-still open after ``fine_iters``) comes back with ``resolved = False`` and the best answer found: a
-real surface it did reach (an object in front of it may have been missed), or code 0 with the
-distance known to be free.
+Static geometry (walls, obstacles) is the bank's occupancy grid; objects of interest are their own
+voxel grids placed by ``obj_pos`` / ``obj_yaw``, so a hit reports the exact voxel. Rays march in
+free-cube steps over a precomputed Chebyshev distance grid (``build_ray_accel``): first through the
+static grid, then through the voxel grids of the objects they enter. All iteration counts and
+budgets are static; a ray they cannot decide comes back with ``resolved = False`` and the best
+answer found. docs/sensors.md describes the algorithm and why its loop is shaped for XLA CPU.
 """
 
 from __future__ import annotations

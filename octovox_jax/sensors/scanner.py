@@ -1,28 +1,12 @@
 """The voxel scanner (thesis §3.7.1): scans unscanned voxels in its volume that the drone can see.
 
-Volume: variant "sphere" is a ball of ``diameter`` metres centred ``ahead`` metres in front of the
-drone (along its yaw, horizontal); variant "bigscanner" is 360 degrees wide, the latitude band
-+-``big_half_lat`` degrees around the drone's horizon, out to ``big_range`` metres.
-
-Visibility: a ray is cast from the drone's centre toward the voxel's centre. The voxel is visible
-when that ray's first hit is on the same object within ``los_tolerance`` voxel pitches of the
-voxel's centre: obstacles, other objects and the object's own nearer surface block it (so a voxel
-on an object's far side is not visible), while a surface seen at a slant still counts (the ray to a
-voxel centre then grazes its nearer neighbour on the same face first; with the default 1.5 pitches,
-faces seen down to about 20 degrees of elevation stay visible).
-
-Each decision every visible voxel is scanned with probability ``success_prob`` (the thesis' 20%
-fail rate). The cost is kept static and small:
-
-- only the ``max_objects`` objects whose bounding sphere meets the volume are examined (nearest
-  first), and their voxels are tested in each object's local frame from the shared asset tables;
-- at most ``max_candidates`` unscanned voxels inside the volume get a line-of-sight ray per
-  decision: first those whose outward normal faces the drone (nearly all visible voxels are among
-  them, while about two thirds of the voxels inside a 6 m sphere are hidden), then the others; each
-  tier is taken in circular order from a random start, so a full budget is shared fairly over
-  successive decisions. With the default 160, about 92% of the visible voxels are scanned per
-  decision (probability 1) on island-large at 1-3 m from an object, 78% on island-small at
-  0.5-2 m; the rest come in later decisions, and a budget of a few hundred takes them all.
+Volume: "sphere", a ball of ``diameter`` metres centred ``ahead`` metres in front of the drone, or
+"bigscanner", a 360-degree latitude band out to ``big_range`` metres. A voxel is visible when the
+ray from the drone's centre toward it first hits the same object within ``los_tolerance`` voxel
+pitches of it; each visible voxel is scanned with probability ``success_prob`` per decision. The
+cost is static: at most ``max_objects`` objects and ``max_candidates`` line-of-sight rays per
+decision, drone-facing voxels first. docs/sensors.md says how the budget is shared and what it
+misses.
 """
 
 from __future__ import annotations
