@@ -2,7 +2,8 @@
 
 One ``step`` is one decision (0.1 s): 5 MJX physics substeps with collision checks against the
 occupancy grid, then perception (scanner, coverage octree, linger, grid-sensor ray fan, simulated
-detector and its temporal buffer), then the reward terms of eq. 3.6 and the termination rules.
+detector and its temporal buffer), then the reward terms of thesis eq. 3.6 and the termination
+rules.
 
 The env's own typed state (``OctovoxState``) rides in Brax's ``State.pipeline_state``;
 ``State.info`` holds only what wrappers need (``truncation``, ``episode_metrics``).

@@ -1,4 +1,4 @@
-"""Reward terms of eq. 3.6 as a dict of named terms.
+"""Reward terms of thesis eq. 3.6 as a dict of named terms.
 
 Each term is a pure function of one decision's quantities times a configured scale, switched on or
 off by the agent (``AgentConfig.reward_terms()``); the env sums the active terms and reports every

@@ -104,12 +104,12 @@ def class_density(buf: SemanticBuffer) -> jax.Array:
 
 
 def class_density_change(buf: SemanticBuffer) -> jax.Array:
-    """f32[] eq. 3.9 read literally: sum_i (M_t[i] - M_{t-1}[i]) = n_newest - n_dropped."""
+    """f32[] thesis eq. 3.9 read literally: sum_i (M_t[i] - M_{t-1}[i]) = n_newest - n_dropped."""
     return (classes_per_decision(buf)[0] - buf.dropped).astype(jnp.float32)
 
 
 def linger_strength(e: jax.Array) -> jax.Array:
-    """f32[] S_LIN(e) = 1 / (1 + e^2), eq. 3.8 (for semantic-entropy agents)."""
+    """f32[] S_LIN(e) = 1 / (1 + e^2), thesis eq. 3.8 (semantic-entropy agents)."""
     e = jnp.asarray(e, jnp.float32)
     return 1.0 / (1.0 + e * e)
 

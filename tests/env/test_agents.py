@@ -83,7 +83,7 @@ def test_list_modifiers_has_spec_modifiers():
 
 def test_proposed_method_explorer_entropy_8():
     c = parse_agent("explorer-entropy-8")
-    # A.6.7 / §5.1.5: voxel-entropy-nospeed-octree-pigeon-pathak with leaf 8.
+    # Thesis A.6.7 / §5.1.5: voxel-entropy-nospeed-octree-pigeon-pathak with leaf 8.
     assert (c.policy, c.leaf_size, c.trainer) == ("learned", 8, "ppo")
     assert c.grid and c.voxel_vision and c.octree_obs and c.linger_obs and c.pigeon_obs
     assert c.entropy_obs and c.train_entropy and c.linger_entropy
@@ -98,7 +98,7 @@ def test_proposed_method_explorer_entropy_8():
     )  # fmt: skip
 
 
-# Representative agents: (name, {field: expected}) from Tables A.2/A.3 and the text (module doc).
+# Representative agents: (name, {field: expected}) from thesis Tables A.2/A.3 and docs/agents.md.
 REPRESENTATIVE = [
     ("random-agent", dict(policy="random", grid=False, r_vox=False, r_oct=False, icm=False)),
     ("octree-4", dict(octree_obs=True, linger_obs=True, r_oct=True, r_vox=False, grid=True,
@@ -212,8 +212,9 @@ def test_spellings_and_order_give_equal_configs():
 
 
 def test_same_run_under_two_names_has_same_switches():
-    # Tables 4.11/4.12 report explorer-8 with explorer-entropy-8's numbers; §5.1.2 calls Table 4.2's
-    # object-detector-pure "object-detector-nospeed"; Table 4.6 and 4.8 name one run two ways.
+    # Thesis Tables 4.11/4.12 report explorer-8 with explorer-entropy-8's numbers; thesis §5.1.2
+    # calls Table 4.2's object-detector-pure "object-detector-nospeed"; thesis Tables 4.6 and 4.8
+    # name one run two ways.
     for a, b in [
         ("explorer-8", "explorer-entropy-8"),
         ("ev_bigscanner.explorer-16", "ev_bigscanner.explorer-entropy-16"),
