@@ -29,7 +29,7 @@ Here B batched envs step in lockstep, so one update collects a ``[T, B]`` rollou
   reward is multiplied by it (0 gives the learner no reward at all: the negative control);
 - a truncated episode (the step limit, ML-Agents' ``interrupted``) is bootstrapped with the value of
   its final observation when the env provides it as ``info["final_obs"]``; otherwise (the octovox
-  env today) the value of the last observation the agent acted on stands in (see ``rl.gae``).
+  env) the value of the last observation the agent acted on stands in (see ``rl.gae``).
 
 Rollout buffer: image observations (leaves of rank 3 per env, the grid sensor) are stored as
 ``image_dtype`` (uint8 by default: ``round(255 x)`` of values in [0, 1], the grid's channels are

@@ -37,7 +37,7 @@ ACTION_KEY = "~action"  # the Q networks' action input, sorted after every obser
 
 @dataclasses.dataclass(frozen=True)
 class SACConfig:
-    """Static SAC settings (see the module docstring for the ML-Agents mapping)."""
+    """Static SAC settings (docs/ml-agents.md maps them to ML-Agents')."""
 
     num_envs: int = 2048
     rollout_length: int = 64  # env steps per env between two series of gradient steps

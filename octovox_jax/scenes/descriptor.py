@@ -104,7 +104,7 @@ class RespawnRules:
 
 @dataclasses.dataclass(frozen=True)
 class SceneDescriptor:
-    """A scene: volume, grid, obstacles, objects of interest and spawn rules (module docstring).
+    """A scene: volume, grid, obstacles, objects of interest and spawn rules (docs/scenes.md).
 
     Attributes:
         name: scene name (the file stem).

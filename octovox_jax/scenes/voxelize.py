@@ -178,7 +178,7 @@ def outer_shell(solid: np.ndarray) -> np.ndarray:
 def voxelize_triangles(
     triangles: np.ndarray, settings: VoxelSettings = VoxelSettings()
 ) -> AssetVoxels:
-    """Voxelize a triangle soup on its own asset grid (see the module docstring).
+    """Voxelize a triangle soup on its own asset grid (grid placement: docs/scenes.md).
 
     Args:
         triangles: float[F, 3, 3] vertices in the asset frame (metres).

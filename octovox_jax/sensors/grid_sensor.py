@@ -42,8 +42,8 @@ class GridSensorConfig:
         distance_weight: mbaske's normalization curvature (< 1 weighted, 1 linear).
         voxel_channel: whether the agent sees unscanned voxels (voxel channel all zero otherwise).
         sampling: "projected" (centre rays plus every object voxel projected into its cell, so
-            objects and voxels smaller than a cell register; module docstring) or "centre" (one
-            ray per cell only: the earlier behaviour, kept for ablations).
+            objects and voxels smaller than a cell register; docs/grid-sensor.md) or "centre" (one
+            ray per cell only, kept for ablations).
         depth_tolerance: projected sampling only: how far (in the object's voxel edges) a voxel
             centre may lie behind its cell ray's first hit and still register. A voxel centre
             lies 0.5 to 0.87 edges behind the face a ray enters, and neighbours on a surface
