@@ -5,7 +5,8 @@
         --total-steps 30000000 --seed 0 --out runs/ee8   # Ctrl-C or SIGTERM checkpoints
     python train.py --out runs/ee8 --resume               # goes on with the run's own arguments
 
-See ``python train.py --help`` for every option; the logic lives in ``octovox_jax/rl/cli.py``.
+See ``python train.py --help`` for every option; the logic lives in ``octovox_jax/app/``
+(``train.py`` there; docs/training-cli.md describes the run directory and the resume rules).
 """
 
 import os
@@ -21,7 +22,7 @@ def _abort_while_importing(signum, frame):
 
 
 signal.signal(signal.SIGINT, _abort_while_importing)
-from octovox_jax.rl.cli import exit_process, main  # noqa: E402
+from octovox_jax.app.train import exit_process, main  # noqa: E402
 
 signal.signal(signal.SIGINT, signal.default_int_handler)
 

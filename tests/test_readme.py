@@ -6,7 +6,7 @@ import re
 import shlex
 from pathlib import Path
 
-from octovox_jax.rl import cli
+from octovox_jax.app import args as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 

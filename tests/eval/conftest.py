@@ -2,18 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
+import types
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
 def cli():
-    """``eval.py`` loaded as a module (it is a script, not a package module)."""
-    spec = importlib.util.spec_from_file_location("octovox_eval_cli", ROOT / "eval.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    """``eval.py``'s command line: its ``main``, its parser and its output-folder rule."""
+    from octovox_jax.app import args, evaluate
+
+    return types.SimpleNamespace(
+        main=evaluate.main,
+        build_parser=args.build_eval_parser,
+        free_folder=evaluate.free_folder,
+        parse_override=args.eval_override,
+    )

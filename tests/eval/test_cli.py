@@ -35,9 +35,9 @@ def test_bad_override_and_unknown_setup_agent(cli, capsys):
 
 
 def test_override_parsing(cli):
-    assert cli._parse_override("object_scanned_threshold=0.5") == ("object_scanned_threshold", 0.5)
-    assert cli._parse_override("reward_profile=unity") == ("reward_profile", "unity")
-    assert cli._parse_override("compute_fan=False") == ("compute_fan", False)
+    assert cli.parse_override("object_scanned_threshold=0.5") == ("object_scanned_threshold", 0.5)
+    assert cli.parse_override("reward_profile=unity") == ("reward_profile", "unity")
+    assert cli.parse_override("compute_fan=False") == ("compute_fan", False)
 
 
 def test_progress_line():
@@ -54,3 +54,18 @@ def test_progress_line():
     assert "decisions 500/8000 (6%)" in first and "first chunk compiled" in first
     # 7000 decisions left x 16 episodes at 800 decisions/s: at most 140 s.
     assert "episodes done 3/16, 800 decisions/s" in second and "<= 140 s left" in second
+
+
+def test_the_command_lines_arguments_import_no_jax():
+    # eval.py --help and its argument errors answer at once: jax loads only once there is work.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import octovox_jax.app.evaluate\n"
+        "from octovox_jax.app import args\n"
+        "args.build_eval_parser().format_help()\n"
+        "sys.exit('jax' in sys.modules)"
+    )
+    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0

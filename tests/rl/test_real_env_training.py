@@ -14,7 +14,7 @@ import json
 
 import numpy as np
 
-from octovox_jax.rl import cli
+from octovox_jax.app import train as cli
 from octovox_jax.rl.checkpoint import list_checkpoints
 
 UPDATES = 4

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from octovox_jax.rl import cli
+from octovox_jax.app import train as cli
 from octovox_jax.rl.checkpoint import (
     CheckpointError,
     latest_checkpoint,

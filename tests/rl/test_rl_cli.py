@@ -4,57 +4,61 @@ import math
 
 import pytest
 
-from octovox_jax.rl import cli
+from octovox_jax.app import loop, train
+from octovox_jax.app.args import TOY_AGENT, build_parser, env_overrides, parse_args
 from octovox_jax.rl.logger import per_update_rows, progress_line
 
 
 def test_defaults_are_the_thesis_settings():
-    args = cli.parse_args([])
-    cfg, hp = cli.build_config(args)
+    args = parse_args([])
+    cfg, hp = train.build_config(args)
     assert (cfg.rollout_length, cfg.minibatch_size, cfg.num_epochs) == (64, 1024, 3)
     assert (cfg.network.hidden_units, cfg.network.num_layers) == (256, 2)
     assert cfg.network.vis_encode_type == "simple" and cfg.schedule == "linear"
     assert (hp.learning_rate, hp.entropy_coef, hp.clip_eps) == (3e-4, 0.01, 0.2)
     assert (hp.gamma, hp.gae_lambda, hp.icm_strength) == (0.99, 0.95, 0.02)
     assert math.isinf(hp.max_grad_norm)
-    assert not cfg.use_icm and cli.build_config(args, use_icm=True)[0].use_icm
-    assert not cli.build_config(cli.parse_args(["--no-icm"]), use_icm=True)[0].use_icm
+    assert not cfg.use_icm and train.build_config(args, use_icm=True)[0].use_icm
+    assert not train.build_config(parse_args(["--no-icm"]), use_icm=True)[0].use_icm
 
 
 def test_buffer_size_sets_the_rollout_length():
-    args = cli.parse_args(["--num-envs", "160", "--buffer-size", "10240"])
-    cfg, _ = cli.build_config(args)
+    args = parse_args(["--num-envs", "160", "--buffer-size", "10240"])
+    cfg, _ = train.build_config(args)
     assert cfg.rollout_length == 64 and cfg.samples_per_update == 10240
     assert cfg.num_minibatches == 10  # ML-Agents: 10240 / 1024 minibatches per epoch
 
 
 def test_help_explains_the_mlagents_mapping():
-    text = cli.build_parser().format_help()
+    text = build_parser().format_help()
     assert "ML-Agents -> octovox_jax mapping" in text
     assert "time_horizon" in text and "buffer_size" in text and "--rollout-length" in text
+    # Every flag's help names its default once; a flag without one names none.
+    assert text.count("(default: 0.95)") == 1 and "(default: None)" not in text
 
 
 def test_env_overrides_parse_json_values():
-    args = cli.parse_args(
+    args = parse_args(
         ["--env-override", "num_layouts=16", "--env-override", "reward_profile=unity"]
     )
-    assert cli.env_overrides(args) == {"num_layouts": 16, "reward_profile": "unity"}
+    assert env_overrides(args) == {"num_layouts": 16, "reward_profile": "unity"}
     with pytest.raises(ValueError, match="KEY=VALUE"):
-        cli.env_overrides(cli.parse_args(["--env-override", "oops"]))
+        env_overrides(parse_args(["--env-override", "oops"]))
     # --reward-profile is passed to the env; it must not contradict an override.
-    assert cli.env_overrides(cli.parse_args([]))["reward_profile"] == "thesis"
-    assert cli.env_overrides(cli.parse_args(["--reward-profile", "unity"])) == {
+    assert env_overrides(parse_args([]))["reward_profile"] == "thesis"
+    assert env_overrides(parse_args(["--reward-profile", "unity"])) == {
         "reward_profile": "unity"
     }
     with pytest.raises(ValueError, match="contradicts"):
-        cli.env_overrides(
-            cli.parse_args(["--reward-profile", "thesis", "--env-override", "reward_profile=unity"])
+        env_overrides(
+            parse_args(["--reward-profile", "thesis", "--env-override", "reward_profile=unity"])
         )
 
 
 def test_toy_agent_env():
-    env, use_icm = cli.default_make_env(cli.parse_args(["--agent", cli.TOY_AGENT]))
-    assert env.action_size == 4 and not use_icm
+    env, use_icm, algorithm = train.prepare_env(parse_args(["--agent", TOY_AGENT]))
+    assert env.action_size == 4 and not use_icm and algorithm == "ppo"
+    assert train.prepare_env(parse_args(["--agent", f"{TOY_AGENT}-sac"]))[2] == "sac"
 
 
 def test_metric_rows_drop_episode_means_without_episodes():
@@ -74,9 +78,9 @@ def test_console_shows_the_chunks_episodes_or_the_last_ones():
              {"episode/count": 3.0, "episode/return": 3.0, "losses/value": 2.0}]  # fmt: skip
     seed1 = [{"episode/count": 0.0, "losses/value": 1.0},
              {"episode/count": 2.0, "episode/return": 5.0, "losses/value": 0.0}]  # fmt: skip
-    row = cli._display_row([seed0, seed1], shown)
+    row = loop.display_row([seed0, seed1], shown)
     # Count-weighted over the chunk per seed (2.5 and 5), then the mean over seeds; the newest
     # update's other metrics.
     assert row["episode/return"] == 3.75 and row["losses/value"] == 1.0
-    row = cli._display_row([[{"episode/count": 0.0, "losses/value": 0.5}]], shown)
+    row = loop.display_row([[{"episode/count": 0.0, "losses/value": 0.5}]], shown)
     assert row["episode/return"] == 3.75 and row["losses/value"] == 0.5

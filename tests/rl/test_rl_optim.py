@@ -84,7 +84,7 @@ def test_linear_decay_matches_mlagents_polynomial_decay():
 def test_training_and_evaluation_never_import_optax():
     # The user asked for a hand-written optimizer: optax may be installed (flax and brax pull it
     # in), but nothing the trainers, the env or the evaluation import may load it.
-    modules = "octovox_jax.rl.cli octovox_jax.rl.ppo octovox_jax.rl.sac octovox_jax.env.env"
+    modules = "octovox_jax.app.train octovox_jax.rl.ppo octovox_jax.rl.sac octovox_jax.env.env"
     code = (
         "import importlib, sys\n"
         f"for m in {modules.split()!r}: importlib.import_module(m)\n"

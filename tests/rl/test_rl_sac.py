@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from octovox_jax.rl import cli
+from octovox_jax.app import train as cli
 from octovox_jax.rl.checkpoint import list_checkpoints
 from octovox_jax.rl.networks import NetworkConfig
 from octovox_jax.rl.sac import SACConfig, SACHParams, SACTrainer, squashed_sample

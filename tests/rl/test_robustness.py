@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from octovox_jax.rl import checkpoint as ckpt_lib
-from octovox_jax.rl import cli
+from octovox_jax.app import loop, rundir, train
 from octovox_jax.rl.checkpoint import list_checkpoints, verify_checkpoint
 from octovox_jax.rl.logger import LogError, read_jsonl
 
@@ -64,7 +64,7 @@ def test_sigterm_checkpoints_and_resume_alone_matches_the_uninterrupted_run(tmp_
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == cli.EXIT_TERMINATED, stderr[-2000:]
+    assert proc.returncode == train.EXIT_TERMINATED, stderr[-2000:]
     assert "SIGTERM received: writing a checkpoint" in stderr and "Traceback" not in stderr
     assert json.loads((out / "progress.json").read_text())["status"] == "interrupted"
     stopped = int(list_checkpoints(out)[-1].name.split("-")[1])
@@ -72,7 +72,7 @@ def test_sigterm_checkpoints_and_resume_alone_matches_the_uninterrupted_run(tmp_
     assert [r["update"] for r in rows] == list(range(1, stopped + 1))
     # `--out RUN --resume` alone: every argument comes from the run's config.json.
     lines = []
-    assert cli.main(["--out", str(out), "--resume", "--stop-after-updates", "2"],
+    assert train.main(["--out", str(out), "--resume", "--stop-after-updates", "2"],
                     log=lines.append) == 0  # fmt: skip
     assert any(x.startswith("resumed") and f"at update {stopped}" in x for x in lines)
     assert any("--stop-after-updates none -> 2" in x for x in lines)
@@ -80,7 +80,7 @@ def test_sigterm_checkpoints_and_resume_alone_matches_the_uninterrupted_run(tmp_
     assert config["args"]["total_steps"] == 16 * 8 * BIG  # not the 30M default
     # The same budget, uninterrupted, stopped at the same update: bitwise the same state.
     full = tmp_path / "full"
-    assert cli.main(toy_argv(full, BIG, "--no-tensorboard", "--checkpoint-every", "100000",
+    assert train.main(toy_argv(full, BIG, "--no-tensorboard", "--checkpoint-every", "100000",
                              "--stop-after-updates", str(stopped + 2))) == 0  # fmt: skip
     assert bitwise_equal(states(out, stopped + 2), states(full, stopped + 2))
 
@@ -101,7 +101,7 @@ def test_a_run_killed_before_its_first_checkpoint_starts_over(tmp_path, capsys):
     line = one_line_error(capsys, toy_argv(out, BIG))
     assert "holds a run without a checkpoint" in line and "--resume to start it over" in line
     lines = []
-    assert cli.main(["--out", str(out), "--resume", "--stop-after-updates", "2"],
+    assert train.main(["--out", str(out), "--resume", "--stop-after-updates", "2"],
                     log=lines.append) == 0  # fmt: skip
     said = "\n".join(lines)
     assert "has no checkpoint yet: starting it over from update 0" in said
@@ -127,7 +127,7 @@ def test_ctrl_c_while_importing_is_one_line(tmp_path):
     finally:
         proc.kill()  # never leave a full training running behind a failed test
     assert "Traceback" not in stderr, stderr
-    assert proc.returncode in (cli.EXIT_INTERRUPTED, -signal.SIGINT), stderr
+    assert proc.returncode in (train.EXIT_INTERRUPTED, -signal.SIGINT), stderr
 
 
 # ------------------------------------------------------------------------------------ the disk
@@ -165,7 +165,7 @@ def fill(folder: Path) -> Path:
 
 def test_too_little_free_space_is_refused_before_compiling(tmp_path, capsys, monkeypatch):
     compiled = []
-    monkeypatch.setattr(cli.PPOTrainer, "chunk_fn", lambda *a: compiled.append(1))
+    monkeypatch.setattr(train.PPOTrainer, "chunk_fn", lambda *a: compiled.append(1))
     with tmpfs(tmp_path / "small", "256k") as disk:
         line = one_line_error(capsys, toy_argv(disk / "run", 4))
     assert "MiB free; this run needs about" in line and "choose another --out" in line
@@ -173,8 +173,8 @@ def test_too_little_free_space_is_refused_before_compiling(tmp_path, capsys, mon
 
 
 def test_free_space_check_without_a_mount(tmp_path, capsys, monkeypatch):
-    usage = cli.shutil.disk_usage(tmp_path)._replace(free=100_000)
-    monkeypatch.setattr(cli.shutil, "disk_usage", lambda p: usage)
+    usage = rundir.shutil.disk_usage(tmp_path)._replace(free=100_000)
+    monkeypatch.setattr(rundir.shutil, "disk_usage", lambda p: usage)
     line = one_line_error(capsys, toy_argv(tmp_path / "run", 4))
     assert "0.1 MiB free; this run needs about" in line
 
@@ -189,19 +189,19 @@ def test_a_disk_filling_during_training_keeps_the_last_checkpoint(tmp_path, caps
             if line.startswith("update 3/"):
                 fill(disk)
 
-        rc = cli.main(toy_argv(out, 8, "--checkpoint-every", "2", "--no-tensorboard"), log=log)
+        rc = train.main(toy_argv(out, 8, "--checkpoint-every", "2", "--no-tensorboard"), log=log)
         err = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
-        assert rc == cli.EXIT_WRITE_ERROR and len(err) == 1, err
+        assert rc == train.EXIT_WRITE_ERROR and len(err) == 1, err
         assert "No space left on device" in err[0]
         assert "kept: the checkpoint of update 2" in err[0] and "--resume" in err[0]
         verify_checkpoint(list_checkpoints(out)[-1])
         assert [p.name for p in list_checkpoints(out)] == ["ckpt-0000000002"]
         assert not [p for p in (out / "checkpoints").iterdir() if p.name.startswith(".")]
         (disk / "ballast").unlink()
-        assert cli.main(["--out", str(out), "--resume"], log=lines.append) == 0
+        assert train.main(["--out", str(out), "--resume"], log=lines.append) == 0
         resumed = states(out, 8)
     full = tmp_path / "full"
-    assert cli.main(toy_argv(full, 8, "--checkpoint-every", "2", "--no-tensorboard")) == 0
+    assert train.main(toy_argv(full, 8, "--checkpoint-every", "2", "--no-tensorboard")) == 0
     assert bitwise_equal(resumed, states(full, 8))
 
 
@@ -219,13 +219,13 @@ def test_write_errors_are_one_line_saying_what_was_kept(tmp_path, capsys, monkey
         return wrapper
 
     if where == "checkpoint":
-        monkeypatch.setattr(cli, "save_checkpoint", failing(cli.save_checkpoint))
+        monkeypatch.setattr(loop, "save_checkpoint", failing(loop.save_checkpoint))
     else:
-        monkeypatch.setattr(cli.MetricsLogger, "log", failing(cli.MetricsLogger.log))
+        monkeypatch.setattr(loop.MetricsLogger, "log", failing(loop.MetricsLogger.log))
     out = tmp_path / "run"
-    rc = cli.main(toy_argv(out, 8, "--checkpoint-every", "2", "--no-tensorboard"))
+    rc = train.main(toy_argv(out, 8, "--checkpoint-every", "2", "--no-tensorboard"))
     err = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
-    assert rc == cli.EXIT_WRITE_ERROR and len(err) == 1, err
+    assert rc == train.EXIT_WRITE_ERROR and len(err) == 1, err
     kept = 4 if where == "checkpoint" else 4  # 2 checkpoints written; or logs of 5 updates
     assert f"kept: the checkpoint of update {kept}" in err[0] and "No space left" in err[0]
     assert json.loads((out / "progress.json").read_text())["status"] == "failed"
@@ -248,7 +248,7 @@ def test_a_read_only_out_is_one_line(tmp_path, capsys):
 
 def test_logs_and_configs_are_strict_json_and_torn_logs_are_named(tmp_path, capsys):
     out = tmp_path / "run"
-    assert cli.main(toy_argv(out, 2, "--no-tensorboard")) == 0
+    assert train.main(toy_argv(out, 2, "--no-tensorboard")) == 0
 
     def strict(text):
         return json.loads(text, parse_constant=lambda c: pytest.fail(f"bare {c}"))

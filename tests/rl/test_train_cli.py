@@ -16,7 +16,7 @@ import jax
 import numpy as np
 import pytest
 
-from octovox_jax.rl import cli
+from octovox_jax.app import train
 from octovox_jax.rl.checkpoint import list_checkpoints, load_checkpoint
 from octovox_jax.rl.optim import linear_decay
 
@@ -26,7 +26,7 @@ SAMPLES = 16 * 8  # envs x rollout of the toy runs below: env steps per update
 
 def toy_argv(out: Path, updates: int = 4, *extra: str) -> list[str]:
     return [
-        "--agent", cli.TOY_AGENT, "--num-envs", "16", "--rollout-length", "8",
+        "--agent", train.TOY_AGENT, "--num-envs", "16", "--rollout-length", "8",
         "--minibatch-size", "64", "--num-epochs", "2", "--hidden-units", "16",
         "--num-layers", "1", "--total-steps", str(SAMPLES * updates), "--out", str(out), *extra,
     ]  # fmt: skip
@@ -51,18 +51,18 @@ def nothing_built(monkeypatch):
     def refuse(*a, **k):
         raise AssertionError("built something before the check failed")
 
-    monkeypatch.setattr(cli, "_trainer", refuse)
+    monkeypatch.setattr(train, "_trainer", refuse)
     monkeypatch.setattr(env_mod, "OctovoxEnv", refuse)
-    cli._octovox_env.cache_clear()
+    train._octovox_env.cache_clear()
 
 
 def one_line_error(capsys, argv) -> str:
     try:
-        rc = cli.main(argv)
+        rc = train.main(argv)
     except SystemExit as e:  # argparse
         rc = e.code
     err = capsys.readouterr().err
-    assert rc == cli.EXIT_USAGE, err
+    assert rc == train.EXIT_USAGE, err
     lines = [x for x in err.splitlines() if x.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: "), err
     return lines[0]
@@ -111,7 +111,7 @@ def finished_run(tmp_path_factory):
     """A toy run of 4 updates through ``main`` (TensorBoard on), and its console output."""
     out = tmp_path_factory.mktemp("runs") / "toy"
     lines = []
-    rc = cli.main(toy_argv(out, 4, "--checkpoint-every", "2"), log=lines.append)
+    rc = train.main(toy_argv(out, 4, "--checkpoint-every", "2"), log=lines.append)
     assert rc == 0
     return out, lines
 
@@ -119,7 +119,7 @@ def finished_run(tmp_path_factory):
 def test_run_directory_has_config_logs_and_checkpoints(finished_run):
     out, lines = finished_run
     config = json.loads((out / "config.json").read_text())
-    assert config["args"]["agent"] == cli.TOY_AGENT and config["seed"] == 0
+    assert config["args"]["agent"] == train.TOY_AGENT and config["seed"] == 0
     assert config["config"]["num_envs"] == 16 and config["config"]["rollout_length"] == 8
     assert config["hparams"]["learning_rate"] == pytest.approx(3e-4)
     assert config["env_class"] == "PointMassEnv" and config["env_config"]["max_steps"] == 50
@@ -176,7 +176,7 @@ def test_corrupt_or_foreign_checkpoints_are_one_line_errors(capsys, finished_run
     # A corrupt newest checkpoint: resume falls back to the older intact one and says so.
     corrupt(list_checkpoints(run)[-1])
     lines = []
-    assert cli.main(["--out", str(run), "--resume"], log=lines.append) == 0
+    assert train.main(["--out", str(run), "--resume"], log=lines.append) == 0
     assert any("skipped 1 corrupt checkpoint(s)" in x and "ckpt-0000000002" in x for x in lines)
     assert any(x.startswith("resumed") and "at update 2" in x for x in lines)
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
@@ -195,7 +195,7 @@ def test_resume_with_a_larger_budget_extends_the_run_and_its_schedule(finished_r
     run = tmp_path / "extended"
     shutil.copytree(out, run)
     lines = []
-    assert cli.main(toy_argv(run, 6, "--resume"), log=lines.append) == 0
+    assert train.main(toy_argv(run, 6, "--resume"), log=lines.append) == 0
     assert any(x.startswith("resumed") and "at update 4" in x for x in lines)
     assert f"resume: --total-steps {4 * SAMPLES} -> {6 * SAMPLES}" in "\n".join(lines)
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
@@ -214,10 +214,10 @@ def test_resume_with_a_larger_budget_extends_the_run_and_its_schedule(finished_r
 
 def test_seeds_train_in_one_program_with_a_run_dir_each(tmp_path):
     full, part = tmp_path / "full", tmp_path / "part"
-    assert cli.main(toy_argv(full, 4, "--num-seeds", "2", "--seed", "3")) == 0
-    assert cli.main(toy_argv(part, 4, "--num-seeds", "2", "--seed", "3",
+    assert train.main(toy_argv(full, 4, "--num-seeds", "2", "--seed", "3")) == 0
+    assert train.main(toy_argv(part, 4, "--num-seeds", "2", "--seed", "3",
                              "--stop-after-updates", "2")) == 0  # fmt: skip
-    assert cli.main(toy_argv(part, 4, "--num-seeds", "2", "--seed", "3", "--resume")) == 0
+    assert train.main(toy_argv(part, 4, "--num-seeds", "2", "--seed", "3", "--resume")) == 0
     assert sorted(p.name for p in full.iterdir()) == ["seed-3", "seed-4"]
     states = {}
     for run in (full, part):
@@ -240,11 +240,11 @@ def test_seeds_train_in_one_program_with_a_run_dir_each(tmp_path):
 
 
 def test_a_vmapped_seed_matches_its_single_seed_run(tmp_path):
-    assert cli.main(toy_argv(tmp_path / "pair", 4, "--num-seeds", "2", "--seed", "3")) == 0
-    assert cli.main(toy_argv(tmp_path / "one", 4, "--seed", "4")) == 0
+    assert train.main(toy_argv(tmp_path / "pair", 4, "--num-seeds", "2", "--seed", "3")) == 0
+    assert train.main(toy_argv(tmp_path / "one", 4, "--seed", "4")) == 0
     pair = list_checkpoints(tmp_path / "pair" / "seed-4")[-1]
     one = list_checkpoints(tmp_path / "one")[-1]
-    from octovox_jax.rl.cli import _toy_env, build_config, parse_args
+    from octovox_jax.app.train import _toy_env, build_config, parse_args
     from octovox_jax.rl.ppo import PPOTrainer
 
     trainer = PPOTrainer(_toy_env(), build_config(parse_args(toy_argv(tmp_path, 4)))[0])
@@ -279,7 +279,7 @@ def test_ctrl_c_writes_a_checkpoint_and_the_run_resumes(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == cli.EXIT_INTERRUPTED, stderr[-2000:]
+    assert proc.returncode == train.EXIT_INTERRUPTED, stderr[-2000:]
     assert "interrupted: writing a checkpoint" in stderr
     assert "continue with --resume" in stdout
     # MJX's import-time notice about its absent optional Warp backend is kept off the console.
@@ -291,6 +291,6 @@ def test_ctrl_c_writes_a_checkpoint_and_the_run_resumes(tmp_path):
     lines = []
     argv = toy_argv(out, 100_000, "--checkpoint-every", "100000", "--no-tensorboard", "--resume",
                     "--stop-after-updates", "1")  # fmt: skip
-    assert cli.main(argv, log=lines.append) == 0
+    assert train.main(argv, log=lines.append) == 0
     assert any(f"at update {updates[-1]}" in x for x in lines)
     assert list_checkpoints(out)[-1].name == f"ckpt-{updates[-1] + 1:010d}"
