@@ -340,8 +340,9 @@ class HostLoop:
         self.samples = self.cfg.samples_per_update * len(files.seeds)  # all seeds, per update
         self.ticker = _Ticker(log is print and sys.stdout.isatty())
         self.shown: dict[str, float] = {}  # the episode metrics on the console (kept until new)
-        self.rate = 0.0
+        self.rate = 0.0  # env steps per second of training so far (all seeds)
         self.interrupted = False
+        self.last_ckpt, self.last_ckpt_time = 0, 0.0  # update and monotonic time of the newest
 
     def run(self, runner, hp, done: int):
         """Train from update ``done`` on; returns ``(runner, updates done)``.

@@ -10,7 +10,7 @@ starts with ``.params['actor']`` (no batched env state has to be rebuilt to load
 tree is rebuilt from those paths. They are then checked against a fresh ``ActorCritic`` actor for
 the *test* env's observation layout, so a run trained for another layout fails with one line.
 
-The run's settings come from, in order: ``<run>/config.json`` (``rl.cli.run_training`` writes
+The run's settings come from, in order: ``<run>/config.json`` (``app.train.run_training`` writes
 ``{"args": TrainArgs + env_overrides, "observation_size", "config": PPOConfig, "hparams"}``), then
 the latest checkpoint's ``metadata`` (``{"config", "hparams", "update", "env_steps"}``). Keys read
 (dotted = nested; the first found wins):

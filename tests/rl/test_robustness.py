@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from octovox_jax.rl import checkpoint as ckpt_lib
 from octovox_jax.app import loop, rundir, train
+from octovox_jax.rl import checkpoint as ckpt_lib
 from octovox_jax.rl.checkpoint import list_checkpoints, verify_checkpoint
 from octovox_jax.rl.logger import LogError, read_jsonl
 
