@@ -6,7 +6,7 @@
     python train.py --out runs/ee8 --resume               # goes on with the run's own arguments
 
 See ``python train.py --help`` for every option; the logic lives in ``octovox_jax/app/``
-(``train.py`` there; docs/training-cli.md describes the run directory and the resume rules).
+(``train.py`` there; docs/training.md describes the run directory and the resume rules).
 """
 
 import os

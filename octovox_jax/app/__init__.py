@@ -3,5 +3,5 @@
 ``args`` (typed arguments, parsers, flag checks), ``rundir`` (run directories, config.json,
 resume rules, disk checks), ``loop`` (the host loop, signals, the run's files while it trains),
 ``train`` (arguments -> env -> trainer -> loop), ``evaluate`` (``eval.py``). ``python -m
-octovox_jax.app`` is ``train.py``. See docs/training-cli.md.
+octovox_jax.app`` is ``train.py``. See docs/training.md.
 """
