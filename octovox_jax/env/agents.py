@@ -10,79 +10,9 @@ time penalty and the forward bonus; reward constants belong to the env (``env.co
 name. Leaf size is 4 m unless the name says otherwise.
 
 docs/agents.md explains each modifier, how the thesis' agent tables (thesis Tables A.2, A.3) were
-read, and which thesis table each experiment row comes from. The tables below are checked against
-the registry by ``tests/env/test_agents.py``.
-
-Observations per base agent (x: on; grid = the panoramic grid sensor, vox = its voxel channel;
-oct = the 17 octree values; lin = linger t_n; pig = pigeon vectors; orc = oracle walk/look angles;
-det = detection count; cur = class density e; ent = S_LIN):
-
-    base                         policy   grid vox  oct  lin  pig  orc  det  cur  ent
-    random                       random   .    .    .    .    .    .    .    .    .
-    octree-4                     learned  x    .    x    x    .    .    .    .    .
-    octree-8                     learned  x    .    x    x    .    .    .    .    .
-    octree-16                    learned  x    .    x    x    .    .    .    .    .
-    blind-octree-explorer        learned  .    .    .    .    .    .    .    .    .
-    pathak-4                     learned  x    .    .    .    .    .    .    .    .
-    pathak-8                     learned  x    .    .    .    .    .    .    .    .
-    pathak-16                    learned  x    .    .    .    .    .    .    .    .
-    voxel                        learned  x    x    .    .    .    .    .    .    .
-    voxel++025                   learned  x    x    .    .    .    .    .    .    .
-    voxel++050                   learned  x    x    .    .    .    .    .    .    .
-    voxel++075                   learned  x    x    .    .    .    .    .    .    .
-    voxel++100                   learned  x    x    .    .    .    .    .    .    .
-    blind-agent-voxel            learned  .    .    .    .    .    .    .    .    .
-    shortest-path                learned  x    .    .    .    .    x    .    .    .
-    shortest-path+vision         learned  x    x    .    .    .    x    .    .    .
-    object-detector              learned  x    .    .    .    .    .    x    .    .
-    object-detector-pure         learned  x    .    .    .    .    .    x    .    .
-    object-detector-pure-vision  learned  x    x    .    .    .    .    x    .    .
-    semantic-curiosity           learned  x    .    .    .    .    .    .    x    .
-    semantic-entropy             learned  x    .    .    .    .    .    .    .    x
-    voxel-entropy++050           learned  x    x    .    .    .    .    .    .    x
-    voxel-entropy++100           learned  x    x    .    .    .    .    .    .    x
-    explorer-entropy-4           learned  x    x    x    x    x    .    .    .    x
-    explorer-entropy-8           learned  x    x    x    x    x    .    .    .    x
-    explorer-entropy-16          learned  x    x    x    x    x    .    .    .    x
-    explorer-4                   learned  x    x    x    x    x    .    .    .    x
-    explorer-8                   learned  x    x    x    x    x    .    .    .    x
-    explorer-16                  learned  x    x    x    x    x    .    .    .    x
-
-Rewards per base agent (vox = R_VOX strength, "norm" for n / (2 + n); oct = R_OCT; lin = R_LIN;
-slin = R_LIN modulated by S_LIN(e) (eq. 3.8); spd = min-speed penalty; fov = min-speed penalty off
-while voxels are in view; sp = shortest-path terms; det = detection reward ("norm": c / (2 + c));
-cur = semantic curiosity; icm = Pathak's ICM; leaf = octree leaf size in m):
-
-    base                         vox  oct  lin  slin spd  fov  sp   det  cur  icm  leaf
-    random                       .    .    x    .    x    .    .    .    .    .    4
-    octree-4                     .    x    x    .    x    .    .    .    .    .    4
-    octree-8                     .    x    x    .    x    .    .    .    .    .    8
-    octree-16                    .    x    x    .    x    .    .    .    .    .    16
-    blind-octree-explorer        .    x    x    .    x    .    .    .    .    .    4
-    pathak-4                     .    x    x    .    x    .    .    .    .    x    4
-    pathak-8                     .    x    x    .    x    .    .    .    .    x    8
-    pathak-16                    .    x    x    .    x    .    .    .    .    x    16
-    voxel                        norm .    x    .    x    x    .    .    .    .    4
-    voxel++025                   0.25 .    x    .    x    x    .    .    .    .    4
-    voxel++050                   0.5  .    x    .    x    x    .    .    .    .    4
-    voxel++075                   0.75 .    x    .    x    x    .    .    .    .    4
-    voxel++100                   1.0  .    x    .    x    x    .    .    .    .    4
-    blind-agent-voxel            1.0  .    x    .    x    .    .    .    .    .    4
-    shortest-path                1.0  .    x    .    x    x    x    .    .    .    4
-    shortest-path+vision         1.0  .    x    .    x    x    x    .    .    .    4
-    object-detector              1.0  .    x    .    x    x    .    norm .    .    4
-    object-detector-pure         1.0  .    x    .    .    x    .    norm .    .    4
-    object-detector-pure-vision  1.0  .    x    .    .    x    .    norm .    .    4
-    semantic-curiosity           1.0  .    x    .    x    .    .    .    x    .    4
-    semantic-entropy             1.0  .    x    x    x    .    .    .    .    .    4
-    voxel-entropy++050           0.5  .    x    x    x    x    .    .    .    .    4
-    voxel-entropy++100           1.0  .    x    x    x    x    .    .    .    .    4
-    explorer-entropy-4           1.0  x    x    x    .    x    .    .    .    x    4
-    explorer-entropy-8           1.0  x    x    x    .    x    .    .    .    x    8
-    explorer-entropy-16          1.0  x    x    x    .    x    .    .    .    x    16
-    explorer-4                   1.0  x    x    x    .    x    .    .    .    x    4
-    explorer-8                   1.0  x    x    x    .    x    .    .    .    x    8
-    explorer-16                  1.0  x    x    x    .    x    .    .    .    x    16
+read, which thesis table each experiment row comes from, and the tables of what each base agent
+observes and is rewarded for (``agent_table()`` prints them; ``tests/env/test_agents.py`` checks the
+page against the registry).
 """
 
 from __future__ import annotations

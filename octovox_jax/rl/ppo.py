@@ -1,50 +1,22 @@
 """Pure-JAX PPO with ML-Agents' settings: rollout, GAE and minibatch epochs under one jit.
 
-ML-Agents -> octovox_jax mapping
---------------------------------
-ML-Agents collects trajectory chunks of at most ``time_horizon`` (64) steps per agent, computes
-GAE on each chunk (bootstrapping its end with the value of the next observation), appends them to
-an update buffer and, once ``buffer_size`` (10240) experiences are in, standardizes the advantages
-over the buffer and runs ``num_epoch`` (3) passes of minibatches of ``batch_size`` (1024).
+B batched envs step in lockstep, so one update collects a ``[T, B]`` rollout: every column is one
+ML-Agents trajectory chunk of ``rollout_length`` T (``time_horizon``, 64), cut by episode ends and
+bootstrapped at its end; the update buffer holds T x B samples and is split into minibatches of
+``minibatch_size`` (``batch_size``, 1024) for ``num_epochs`` (3) passes. docs/ml-agents.md maps
+every ML-Agents setting to these fields (buffer size, decays, action clipping, truncation).
 
-Here B batched envs step in lockstep, so one update collects a ``[T, B]`` rollout:
-
-- ``rollout_length`` T = ``time_horizon`` = 64: every column of the rollout is exactly one
-  ML-Agents trajectory chunk, cut by episode ends and bootstrapped at its end, so GAE sees the same
-  horizon (lambda 0.95, gamma 0.99) as in the thesis;
-- ``minibatch_size`` = ``batch_size`` = 1024 samples per gradient step, ``num_epochs`` = 3,
-  clip epsilon 0.2, beta 0.01, the value-loss weight 0.5: unchanged, so the number of gradient steps
-  per collected sample (3 / 1024) is the thesis' one;
-- the update buffer holds T x B samples (``samples_per_update``); it equals ML-Agents' 10240 at
-  B = 160 envs, and with more envs it grows (131072 at B = 2048, 384 gradient steps per update)
-  rather than shortening the GAE horizon. To keep the buffer at 10240 instead, pass
-  ``rollout_length = buffer_size // num_envs`` (``rollout_length_for_buffer``), at the cost of a
-  shorter horizon (5 steps at B = 2048);
-- the decays (learning rate 3e-4 -> 1e-10, epsilon 0.2 -> 0.1, beta 0.01 -> 1e-5, linear by
-  default, ML-Agents' ``DecayedValue``) run over ``total_steps`` env steps summed over envs
-  (ML-Agents' ``max_steps``), read at each update after its rollout;
-- actions: the Gaussian sample goes to the env as ``clip(a, -3, 3) / 3`` (ML-Agents'
-  ``AgentAction.to_action_tuple(clip=True)``); log-probs use the unclipped sample;
-- ``extrinsic_strength`` (1.0) is ML-Agents' ``reward_signals.extrinsic.strength``: the env's
-  reward is multiplied by it (0 gives the learner no reward at all: the negative control);
-- a truncated episode (the step limit, ML-Agents' ``interrupted``) is bootstrapped with the value of
-  its final observation when the env provides it as ``info["final_obs"]``; otherwise (the octovox
-  env) the value of the last observation the agent acted on stands in (see ``rl.gae``).
-
-Rollout buffer: image observations (leaves of rank 3 per env, the grid sensor) are stored as
-``image_dtype`` (uint8 by default: ``round(255 x)`` of values in [0, 1], the grid's channels are
-distance codes in [0, 1] and one-hot 0/1 flags), a quarter of float32's memory (0.86 GB instead of
-3.4 GB at 2048 envs x 65 observations of 27 x 60 x 4). The policy acts on the decoded stored image,
-so the behaviour policy and the learner see the same input and the first epoch's ratio is exactly 1.
+Image observations are stored as ``image_dtype`` (uint8 by default, a quarter of float32's
+memory); the policy acts on the decoded stored image, so the behaviour policy and the learner see
+the same input and the first epoch's ratio is exactly 1.
 
 Phases (banner comments below): ROLLOUT (scan over T env steps) -> REWARDS AND GAE (curiosity
 reward, per-signal GAE, advantage mean over signals and standardization) -> EPOCHS (scan) ->
 MINIBATCHES (scan). ``PPOTrainer.update`` is one such cycle; ``run`` scans it; ``train`` is
 ``init`` + ``run`` over the whole budget. All are pure and can be jitted and vmapped over seeds and
-traced hyperparameters (``PPOHParams``); ``seeds_init_fn`` and ``seeds_chunk_fn`` are the compiled
-seed-vmapped forms the command line uses for ``--num-seeds``. With a ``mesh`` the env batch is split
-across the devices of its ``data`` axis (``shard_map``), parameters are replicated and gradients
-averaged (``pmean``). docs/ml-agents.md has the whole ML-Agents mapping, with SAC's.
+traced hyperparameters (``PPOHParams``); ``seeds_chunk_fn`` is the compiled seed-vmapped form the
+command line uses for ``--num-seeds``. With a ``mesh`` the env batch is split across the devices
+of its ``data`` axis (``shard_map``), parameters are replicated and gradients averaged (``pmean``).
 """
 
 from __future__ import annotations

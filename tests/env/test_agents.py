@@ -293,8 +293,8 @@ def test_agent_config_validates_fields():
         AgentConfig(name="x", base="voxel", grid=False, voxel_vision=True)
 
 
-def test_docstring_tables_match_registry():
-    doc = agents.__doc__
+def test_docs_tables_match_registry():
+    doc = (pathlib.Path(__file__).parents[2] / "docs" / "agents.md").read_text()
     obs_table, reward_table = agents.agent_table().split("\n\n")
     assert textwrap.indent(obs_table, "    ") in doc
     assert textwrap.indent(reward_table, "    ") in doc
