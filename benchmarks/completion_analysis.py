@@ -33,10 +33,10 @@ import numpy as np
 from scipy import ndimage
 
 import octovox_jax as ov
-from octovox_jax.env import visibility as vis
 from octovox_jax.env.controller import ScriptedController
 from octovox_jax.scenes.bank import OBSTACLE
 from octovox_jax.scenes.descriptor import load_scene
+from octovox_jax.sensors import visibility as vis
 
 FACES = ("-x", "+x", "-y", "+y", "-z", "+z")
 

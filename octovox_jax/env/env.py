@@ -41,7 +41,6 @@ from octovox_jax.env.config import (
     thesis_leaf_count,
 )
 from octovox_jax.env.rewards import RewardInputs, reward_terms
-from octovox_jax.env.visibility import bank_scannable
 from octovox_jax.maps import octree as octree_lib
 from octovox_jax.maps.linger import (
     LingerConfig,
@@ -60,6 +59,7 @@ from octovox_jax.semantics import entropy as ent_lib
 from octovox_jax.sensors import grid_sensor as grid_lib
 from octovox_jax.sensors import scanner as scan_lib
 from octovox_jax.sensors.raycast import RayAccel, RayConfig, build_ray_accel, cast_rays
+from octovox_jax.sensors.visibility import bank_scannable
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The scannable-voxel rule (env/visibility.py) on the potted plant (pockets under its rim, a
+"""The scannable-voxel rule (sensors/visibility.py) on the potted plant (pockets under its rim, a
 solid base on the ground) against independent references: trimesh's ray caster on the voxel cubes
 plus the ground for the line of sight, the physics collision check on rasterized placements for
 the reachable poses, and the geometry of the base."""
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from octovox_jax.env import visibility
 from octovox_jax.scenes import builder, voxelize
 from octovox_jax.scenes.bank import OBJECT0
+from octovox_jax.sensors import visibility
 from octovox_jax.sensors.raycast import RayConfig
 
 ASSET = "pottedplant"
