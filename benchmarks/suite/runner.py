@@ -199,7 +199,7 @@ class Suite:
         """The unbatched env of ``agent`` on the plan's scene (built once, bank shared)."""
         if agent not in self._envs:
             from octovox_jax.env.env import OctovoxEnv, make_config
-            from octovox_jax.scenes.bank import build_bank
+            from octovox_jax.scenes.builder import build_bank
 
             cfg = make_config(agent, self.plan.scene, num_layouts=self.plan.num_layouts,
                               **dict(self.plan.env_overrides))  # fmt: skip

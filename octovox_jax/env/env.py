@@ -51,7 +51,8 @@ from octovox_jax.maps.linger import (
 )
 from octovox_jax.physics.config import DroneConfig, steady_speed
 from octovox_jax.physics.drone import Drone, DroneState
-from octovox_jax.scenes.bank import SceneBank, build_bank
+from octovox_jax.scenes.bank import SceneBank
+from octovox_jax.scenes.builder import build_bank
 from octovox_jax.scenes.descriptor import list_scenes, load_scene, with_respawn
 from octovox_jax.scenes.voxelize import bank_voxel_set, check_voxel_set
 from octovox_jax.semantics import detector as det_lib

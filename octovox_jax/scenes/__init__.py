@@ -14,8 +14,8 @@ from octovox_jax.scenes.bank import (
     VOC_CLASSES,
     SceneBank,
     SceneInfo,
-    build_bank,
 )
+from octovox_jax.scenes.builder import build_bank
 from octovox_jax.scenes.descriptor import SceneDescriptor, list_scenes, load_scene
 
 __all__ = [

@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"obstacles {sum(g.count for g in d.obstacles)}"
             )
         return 0
-    from octovox_jax.scenes.bank import build_bank
+    from octovox_jax.scenes.builder import build_bank
     from octovox_jax.scenes.descriptor import is_scene_file, register_scene_file
     from octovox_jax.scenes.plot import plot_layout
 

@@ -1,9 +1,10 @@
 """The scene bank: many randomized layouts of one scene as dense device arrays.
 
 This module holds the *contract* between the host-side scene builder and everything that runs on the
-step path (physics collisions, ray fan, scanner, octree, detector). The builder (``build_bank``) is
-host-only NumPy; the arrays it returns are shared by every env and never copied per env: an env only
-carries the integer index of its layout.
+step path (physics collisions, ray fan, scanner, octree, detector). The builder
+(``scenes.builder.build_bank``, also ``octovox_jax.scenes.build_bank``) is host-only NumPy; the
+arrays it returns are shared by every env and never copied per env: an env only carries the integer
+index of its layout.
 
 Frames and units: metres, z up. The scene volume is the axis-aligned box ``[0, size)``; the ground
 is the plane z = 0. Occupancy cell (i, j, k) spans ``[i, i + 1) * pitch`` along x (likewise y, z).
@@ -124,38 +125,3 @@ class SceneBank:
         """Total bytes of the bank's arrays."""
         return int(sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(self)))
 
-
-def build_bank(
-    scene,
-    num_layouts: int | None = None,
-    seed: int = 0,
-    voxel_resolution: int = 16,
-    use_cache: bool = True,
-    mesh_dir=None,
-    respawn: bool | int | None = None,
-) -> SceneBank:
-    """Build (or load from the on-disk cache) the bank of L randomized layouts of a scene.
-
-    The builder lives in ``octovox_jax.scenes.builder`` (host-only NumPy: mesh voxelization, layout
-    sampling, rasterization); it is imported here on first use so that importing the contract stays
-    light.
-
-    Args:
-        scene: scene name (``scenes/<name>.json``, see ``list_scenes()``) or a ``SceneDescriptor``.
-        num_layouts: L; the descriptor's default (256) when None.
-        seed: layout sampling seed; the same seed gives the same bank.
-        voxel_resolution: cells along an object asset's longest axis (16 as the thesis voxelizer).
-        use_cache: read / write the bank ``.npz`` cache (``$OCTOVOX_CACHE`` or
-            ``~/.cache/octovox_jax``).
-        mesh_dir: mesh folder, ``scenes/meshes`` by default.
-        respawn: override of the scene's respawn setting (``descriptor.with_respawn``): None
-            keeps it, False builds no reserve slots, N builds N.
-
-    Returns:
-        The bank, arrays on the default JAX device.
-    """
-    from octovox_jax.scenes import builder
-
-    return builder.build_bank(
-        scene, num_layouts, seed, voxel_resolution, use_cache, mesh_dir, respawn=respawn
-    )

@@ -577,7 +577,7 @@ def build_bank(
     """Build (or load from the on-disk cache) the scene bank of a scene.
 
     Args:
-        scene: scene name (``scenes/<name>.json``) or a descriptor.
+        scene: scene name (``scenes/<name>.json``, see ``list_scenes()``) or a descriptor.
         num_layouts: L; the descriptor's ``num_layouts`` (256) when None.
         seed: layout sampling seed; the same seed gives the same bank.
         voxel_resolution: cells along an object asset's longest axis (16: the thesis voxelizer).

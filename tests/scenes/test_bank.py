@@ -13,8 +13,8 @@ from octovox_jax.scenes.bank import (
     OBSTACLE,
     VOC_CLASSES,
     SceneBank,
-    build_bank,
 )
+from octovox_jax.scenes.builder import build_bank
 
 L = 8
 

@@ -7,7 +7,7 @@ import shutil
 import pytest
 
 from octovox_jax.scenes import assets, descriptor
-from octovox_jax.scenes.bank import build_bank
+from octovox_jax.scenes.builder import build_bank
 
 ALL = ["city-fire", "darpa-env", "darpa-obj", "dreamscape", "forest-accident", "island-large",
        "island-small", "stable"]  # fmt: skip
