@@ -301,6 +301,283 @@ def _capsule_cells(
     return np.clip(idx, 0, np.asarray(grid) - 1), hit & inside
 
 
+def _sample_spawn(
+    desc: SceneDescriptor, rng: np.random.Generator, n_layouts: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Drone spawn of every layout: capsule centre uniform in the spawn region and height range.
+
+    Returns:
+        (spawn float64[L, 3] capsule centres, spawn_yaw float64[L] yaws uniform in [-pi, pi)).
+    """
+    sp = desc.spawn
+    (sx0, sy0), (sx1, sy1) = sp.region
+    spawn = np.stack(
+        [
+            rng.uniform(sx0, sx1, n_layouts),
+            rng.uniform(sy0, sy1, n_layouts),
+            rng.uniform(sp.height[0], sp.height[1], n_layouts),
+        ],
+        -1,
+    )
+    return spawn, rng.uniform(-np.pi, np.pi, n_layouts)
+
+
+def _obstacle_occupancy(
+    desc: SceneDescriptor,
+    rng: np.random.Generator,
+    spawn: np.ndarray,
+    manifest: dict[str, assets.AssetInfo],
+    mesh_dir: Path | None,
+) -> np.ndarray:
+    """Occupancy of every layout with its obstacles (code 2) and the boundary walls (code 1).
+
+    Args:
+        spawn: float[L, 3] drone spawn positions (obstacles keep clear of them).
+
+    Returns:
+        uint8[L, NX, NY, NZ] material codes.
+    """
+    n_layouts, pitch, grid = len(spawn), desc.pitch, desc.grid_shape
+    prepared = []
+    for g in desc.obstacles:
+        # Obstacles only fill cells, so their voxels follow the world pitch (half a world cell at
+        # the largest scale), not the 16-cell object default.
+        longest = max(manifest[g.asset].size)
+        res = int(np.clip(math.ceil(longest * g.scale[1] / (pitch / 2)), 4, 32))
+        vox = voxelize.voxelize_asset(g.asset, voxelize.VoxelSettings(resolution=res), mesh_dir)
+        prepared.append(_prepare(vox))
+    occ = np.zeros((n_layouts,) + grid, np.uint8)
+    all_layouts = np.arange(n_layouts)
+    for gi, xy, yaw, scale in _place_obstacles(desc, rng, spawn[:, :2], prepared):
+        pos = np.concatenate([xy, np.zeros((n_layouts, 1))], axis=1)
+        _paint(occ, all_layouts, _raster(prepared[gi], yaw, pos, scale, pitch, grid), OBSTACLE)
+    _paint_walls(occ)
+    return occ
+
+
+def _object_voxels(
+    desc: SceneDescriptor, voxel_resolution: int, mesh_dir: Path | None
+) -> list[voxelize.AssetVoxels]:
+    """The voxels of each object asset of the scene, in ``objects.assets`` order."""
+    settings = voxelize.VoxelSettings(resolution=voxel_resolution)
+    obj_vox = [voxelize.voxelize_asset(a, settings, mesh_dir) for a in desc.objects.assets]
+    n_vox = [int(v.shell.sum()) for v in obj_vox]
+    if any(n == 0 for n in n_vox):
+        raise ValueError(f"scene {desc.name}: an object asset has no voxels: {n_vox}")
+    return obj_vox
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Objects:
+    """The objects of interest of every layout, filled slot by slot in place (NumPy)."""
+
+    slot_asset: np.ndarray  # int[L, K] asset index of each slot (kept for empty slots too)
+    obj_pos: np.ndarray  # float64[L, K, 3] world position of the object's local origin
+    obj_yaw: np.ndarray  # float64[L, K] yaw about +z (radians)
+    vox_pos: np.ndarray  # float64[L, K, V, 3] world centres of the shell voxels
+    vox_valid: np.ndarray  # bool[L, K, V] true for real (non-padding) voxels
+    obj_class: np.ndarray  # int32[L, K] VOC class id, -1 for an empty slot
+
+
+def _slot_assets(
+    desc: SceneDescriptor,
+    n_layouts: int,
+    k_slots: int,
+    rng: np.random.Generator,
+    rng_reserve: np.random.Generator,
+) -> np.ndarray:
+    """Asset index of every slot of every layout -> int[L, K].
+
+    With ``pick == "cycle"`` (or a single asset) slot k gets asset k mod the asset count; otherwise
+    each slot draws one uniformly, the regular slots from ``rng`` and the reserves from
+    ``rng_reserve``.
+    """
+    ob = desc.objects
+    if ob.pick == "cycle" or len(ob.assets) <= 1:
+        return np.broadcast_to(
+            np.arange(k_slots) % max(len(ob.assets), 1), (n_layouts, k_slots)
+        ).copy()
+    slot_asset = rng.integers(0, len(ob.assets), size=(n_layouts, max(ob.count, 1)))
+    n_res = k_slots - slot_asset.shape[1]
+    res = rng_reserve.integers(0, len(ob.assets), size=(n_layouts, n_res))
+    return np.concatenate([slot_asset, res], axis=1)
+
+
+def _place_slot(
+    desc: SceneDescriptor,
+    rng: np.random.Generator,
+    prep: _Asset,
+    rows: np.ndarray,
+    spawn_xy: np.ndarray,
+    blocked: np.ndarray,
+    k: int,
+    asset: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rejection-sample slot ``k`` of the layouts ``rows``, all of which hold the same asset.
+
+    A candidate is accepted when every footprint cell it overlaps lies inside the objects' region,
+    on an open column of ``blocked`` and ``spawn.clearance`` from the spawn.
+
+    Args:
+        rows: int[N] the layouts to place.
+        spawn_xy: float[L, 2] drone spawn positions of every layout.
+        blocked: bool[L, NX, NY] columns closed to objects.
+        k, asset: slot index and asset name, for the error message.
+
+    Returns:
+        (xy float64[N, 2], yaw float64[N]): the accepted object origins and yaws, per row.
+    """
+    ob, pitch, sp = desc.objects, desc.pitch, desc.spawn
+    (rx0, ry0), (rx1, ry1) = ob.region or desc.interior
+    tol = 1e-9 * pitch
+    grid_xy = np.asarray(desc.grid_shape[:2])
+    xy_out, yaw_out = np.zeros((len(rows), 2)), np.zeros(len(rows))
+    pending = np.arange(len(rows))  # indices into ``rows``
+    for _ in range(MAX_TRIES):
+        n = len(pending)
+        d = rng.uniform(ob.distance[0], ob.distance[1], n)
+        theta = rng.uniform(-np.pi, np.pi, n)
+        yaw = rng.uniform(-np.pi, np.pi, n)
+        layouts = rows[pending]
+        pos = spawn_xy[layouts] + d[:, None] * np.stack([np.cos(theta), np.sin(theta)], -1)
+        idx, hit = _raster_xy(prep.columns, prep.half, yaw, pos, np.ones(n), pitch)
+        idx, hit = idx.reshape(n, -1, 2), hit.reshape(n, -1)
+        lo, hi = idx * pitch, (idx + 1) * pitch
+        inside = (lo[..., 0] >= rx0 - tol) & (lo[..., 1] >= ry0 - tol)
+        inside &= (hi[..., 0] <= rx1 + tol) & (hi[..., 1] <= ry1 + tol)
+        cl = np.clip(idx, 0, grid_xy - 1)
+        free = ~blocked[layouts[:, None], cl[..., 0], cl[..., 1]]
+        clear = _box_distance(idx, spawn_xy[layouts], pitch) >= sp.clearance
+        ok = np.all(~hit | (inside & free & clear), axis=1)
+        xy_out[pending[ok]], yaw_out[pending[ok]] = pos[ok], yaw[ok]
+        pending = pending[~ok]
+        if len(pending) == 0:
+            return xy_out, yaw_out
+    raise ValueError(
+        f"scene {desc.name}: could not place object slot {k} ({asset}) in "
+        f"{len(pending)} layouts after {MAX_TRIES} tries; widen objects.distance or "
+        f"the region, or lower the object, reserve or obstacle counts"
+    )
+
+
+def _paint_slot(
+    desc: SceneDescriptor,
+    occ: np.ndarray,
+    objs: _Objects,
+    k: int,
+    obj_vox: list[voxelize.AssetVoxels],
+    obj_prep: list[_Asset],
+    class_ids: list[int],
+) -> np.ndarray:
+    """Rasterize slot ``k`` of every layout (code 3 + k, grouped by asset) and fill its voxels.
+
+    Args:
+        occ: uint8[L, NX, NY, NZ] occupancy, painted in place.
+        objs: the objects, slot ``k`` placed; its voxel and class fields are written here.
+        obj_vox, obj_prep, class_ids: per object asset, its voxels, runs and VOC class id.
+
+    Returns:
+        bool[L, NX, NY]: the columns the slot's objects overlap.
+    """
+    n_layouts, pitch, grid = len(occ), desc.pitch, desc.grid_shape
+    mask2d = np.zeros((n_layouts,) + grid[:2], bool)
+    for a, prep in enumerate(obj_prep):
+        rows = np.flatnonzero(objs.slot_asset[:, k] == a)
+        if len(rows) == 0:
+            continue
+        yaw, pos = objs.obj_yaw[rows, k], objs.obj_pos[rows, k]
+        n_i, cells = _raster(prep, yaw, pos, np.ones(len(rows)), pitch, grid)
+        _paint(occ, rows, (n_i, cells), OBJECT0 + k)
+        mask2d[rows[n_i], cells[:, 0], cells[:, 1]] = True
+        n_vox = int(obj_vox[a].shell.sum())
+        objs.vox_pos[rows, k, :n_vox] = _rotate_xy(obj_vox[a].points, yaw) + pos[:, None, :]
+        objs.vox_valid[rows, k, :n_vox] = True
+        objs.obj_class[rows, k] = class_ids[a]
+    return mask2d
+
+
+def _place_objects(
+    desc: SceneDescriptor,
+    rng: np.random.Generator,
+    rng_reserve: np.random.Generator,
+    spawn: np.ndarray,
+    occ: np.ndarray,
+    obj_vox: list[voxelize.AssetVoxels],
+    manifest: dict[str, assets.AssetInfo],
+) -> _Objects:
+    """Place and rasterize the objects of interest, slot by slot, the reserves last.
+
+    Each slot is placed in every layout, then painted into ``occ`` (in place) and its columns,
+    grown by ``objects.gap``, closed to the later slots.
+
+    Args:
+        rng, rng_reserve: the streams of the regular slots and of the respawn reserves.
+        spawn: float[L, 3] drone spawn positions.
+        occ: uint8[L, NX, NY, NZ] occupancy with the obstacles and walls.
+        obj_vox: voxels of each object asset (``_object_voxels``).
+    """
+    ob, pitch = desc.objects, desc.pitch
+    n_layouts = len(spawn)
+    n_slots = ob.count + (desc.respawn.reserve if desc.respawn.on else 0)
+    k_slots = max(n_slots, 1)
+    obj_prep = [_prepare(v) for v in obj_vox]
+    class_ids = [manifest[a].class_id for a in ob.assets]
+    n_vox = [int(v.shell.sum()) for v in obj_vox]
+    v_max = VOXEL_PAD * max(1, math.ceil(max(n_vox, default=1) / VOXEL_PAD))
+    objs = _Objects(
+        slot_asset=_slot_assets(desc, n_layouts, k_slots, rng, rng_reserve),
+        obj_pos=np.zeros((n_layouts, k_slots, 3)),
+        obj_yaw=np.zeros((n_layouts, k_slots)),
+        vox_pos=np.zeros((n_layouts, k_slots, v_max, 3)),
+        vox_valid=np.zeros((n_layouts, k_slots, v_max), bool),
+        obj_class=np.full((n_layouts, k_slots), -1, np.int32),
+    )
+    # Columns within ``gap`` (rounded up to cells) of anything occupied are closed to objects.
+    g_cells = int(math.ceil(ob.gap / pitch - 1e-9))
+    blocked = _dilate_xy((occ != 0).any(axis=3), g_cells)
+    for k in range(n_slots):
+        r_k = rng if k < ob.count else rng_reserve
+        for a, prep in enumerate(obj_prep):
+            rows = np.flatnonzero(objs.slot_asset[:, k] == a)
+            if len(rows) == 0:
+                continue
+            xy, yaw = _place_slot(desc, r_k, prep, rows, spawn[:, :2], blocked, k, ob.assets[a])
+            objs.obj_pos[rows, k, :2], objs.obj_yaw[rows, k] = xy, yaw
+        mask2d = _paint_slot(desc, occ, objs, k, obj_vox, obj_prep, class_ids)
+        blocked |= _dilate_xy(mask2d, g_cells)
+    return objs
+
+
+def _check_spawn_free(desc: SceneDescriptor, spawn: np.ndarray, occ: np.ndarray) -> None:
+    """Spawn capsule must be free: guaranteed by the clearance rules, checked here."""
+    sp = desc.spawn
+    cidx, chit = _capsule_cells(
+        spawn, sp.capsule_radius, sp.capsule_height, desc.pitch, desc.grid_shape
+    )
+    cocc = occ[np.arange(len(spawn))[:, None], cidx[..., 0], cidx[..., 1], cidx[..., 2]]
+    bad = np.any(chit & (cocc != 0), axis=1)
+    if np.any(bad):
+        layouts = np.flatnonzero(bad)[:10]
+        raise RuntimeError(f"scene {desc.name}: spawn capsule blocked in layouts {layouts}")
+
+
+def _asset_tables(
+    obj_vox: list[voxelize.AssetVoxels], voxel_resolution: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(asset_grid int[A, G, G, G], asset_origin float[A, 3], asset_pitch float[A]).
+
+    One dummy, all-empty asset when the scene has no objects.
+    """
+    if not obj_vox:
+        g = voxel_resolution
+        return np.full((1, g, g, g), -1, np.int32), np.zeros((1, 3)), np.ones(1)
+    return (
+        np.stack([v.index_grid() for v in obj_vox]),
+        np.stack([v.origin for v in obj_vox]),
+        np.array([v.pitch for v in obj_vox]),
+    )
+
+
 def sample_layouts(
     desc: SceneDescriptor,
     num_layouts: int,
@@ -322,148 +599,28 @@ def sample_layouts(
     """
     _check_rules(desc)
     manifest = assets.load_manifest(mesh_dir)
-    n_layouts, pitch, grid = num_layouts, desc.pitch, desc.grid_shape
-    rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(desc.name.encode())]))
+    name_crc = zlib.crc32(desc.name.encode())
+    # The phases draw from ``rng`` in this order: spawn, obstacles, slot assets, object slots. The
+    # reserves draw from their own stream, so that the layout at the start of an episode is the
+    # same bank with and without respawn.
+    rng = np.random.default_rng(np.random.SeedSequence([seed, name_crc]))
+    rng_reserve = np.random.default_rng(np.random.SeedSequence([seed, name_crc, 1]))
 
-    # 1. Spawn.
-    sp = desc.spawn
-    (sx0, sy0), (sx1, sy1) = sp.region
-    spawn = np.stack(
-        [
-            rng.uniform(sx0, sx1, n_layouts),
-            rng.uniform(sy0, sy1, n_layouts),
-            rng.uniform(sp.height[0], sp.height[1], n_layouts),
-        ],
-        -1,
-    )
-    spawn_yaw = rng.uniform(-np.pi, np.pi, n_layouts)
-
-    # 2-3. Obstacles, walls.
-    occ = np.zeros((n_layouts,) + grid, np.uint8)
-    obstacle_assets = []
-    for g in desc.obstacles:
-        # Obstacles only fill cells, so their voxels follow the world pitch (half a world cell at
-        # the largest scale), not the 16-cell object default.
-        longest = max(manifest[g.asset].size)
-        res = int(np.clip(math.ceil(longest * g.scale[1] / (pitch / 2)), 4, 32))
-        vox = voxelize.voxelize_asset(g.asset, voxelize.VoxelSettings(resolution=res), mesh_dir)
-        obstacle_assets.append(_prepare(vox))
-    all_layouts = np.arange(n_layouts)
-    for gi, xy, yaw, scale in _place_obstacles(desc, rng, spawn[:, :2], obstacle_assets):
-        prep = obstacle_assets[gi]
-        pos = np.concatenate([xy, np.zeros((n_layouts, 1))], axis=1)
-        _paint(occ, all_layouts, _raster(prep, yaw, pos, scale, pitch, grid), OBSTACLE)
-    _paint_walls(occ)
-
-    # 4. Objects of interest.
-    ob = desc.objects
-    n_slots = ob.count + (desc.respawn.reserve if desc.respawn.on else 0)
-    k_slots = max(n_slots, 1)
-    obj_vox = [
-        voxelize.voxelize_asset(a, voxelize.VoxelSettings(resolution=voxel_resolution), mesh_dir)
-        for a in ob.assets
-    ]
-    obj_prep = [_prepare(v) for v in obj_vox]
-    n_vox = [int(v.shell.sum()) for v in obj_vox]
-    if any(n == 0 for n in n_vox):
-        raise ValueError(f"scene {desc.name}: an object asset has no voxels: {n_vox}")
-    v_max = VOXEL_PAD * max(1, math.ceil(max(n_vox, default=1) / VOXEL_PAD))
-    # The reserves draw from their own stream, so that the layout at the start of an episode is
-    # the same bank with and without respawn.
-    rng_reserve = np.random.default_rng(
-        np.random.SeedSequence([seed, zlib.crc32(desc.name.encode()), 1])
-    )
-    if ob.pick == "cycle" or len(ob.assets) <= 1:
-        slot_asset = np.broadcast_to(
-            np.arange(k_slots) % max(len(ob.assets), 1), (n_layouts, k_slots)
-        ).copy()
-    else:
-        slot_asset = rng.integers(0, len(ob.assets), size=(n_layouts, max(ob.count, 1)))
-        n_res = k_slots - slot_asset.shape[1]
-        res = rng_reserve.integers(0, len(ob.assets), size=(n_layouts, n_res))
-        slot_asset = np.concatenate([slot_asset, res], axis=1)
-    obj_pos = np.zeros((n_layouts, k_slots, 3))
-    obj_yaw = np.zeros((n_layouts, k_slots))
-    vox_pos = np.zeros((n_layouts, k_slots, v_max, 3))
-    vox_valid = np.zeros((n_layouts, k_slots, v_max), bool)
-    obj_class = np.full((n_layouts, k_slots), -1, np.int32)
-    # Columns within ``gap`` (rounded up to cells) of anything occupied are closed to objects.
-    g_cells = int(math.ceil(ob.gap / pitch - 1e-9))
-    blocked = _dilate_xy((occ != 0).any(axis=3), g_cells)
-    (rx0, ry0), (rx1, ry1) = ob.region or desc.interior
-    tol = 1e-9 * pitch
-    for k in range(n_slots):
-        r_k = rng if k < ob.count else rng_reserve
-        for a, prep in enumerate(obj_prep):
-            pending = np.flatnonzero(slot_asset[:, k] == a)
-            if len(pending) == 0:
-                continue
-            for _ in range(MAX_TRIES):
-                n = len(pending)
-                d = r_k.uniform(ob.distance[0], ob.distance[1], n)
-                theta = r_k.uniform(-np.pi, np.pi, n)
-                yaw = r_k.uniform(-np.pi, np.pi, n)
-                pos = spawn[pending, :2] + d[:, None] * np.stack([np.cos(theta), np.sin(theta)], -1)
-                idx, hit = _raster_xy(prep.columns, prep.half, yaw, pos, np.ones(n), pitch)
-                idx, hit = idx.reshape(n, -1, 2), hit.reshape(n, -1)
-                lo, hi = idx * pitch, (idx + 1) * pitch
-                inside = (lo[..., 0] >= rx0 - tol) & (lo[..., 1] >= ry0 - tol)
-                inside &= (hi[..., 0] <= rx1 + tol) & (hi[..., 1] <= ry1 + tol)
-                cl = np.clip(idx, 0, np.asarray(grid[:2]) - 1)
-                free = ~blocked[pending[:, None], cl[..., 0], cl[..., 1]]
-                clear = _box_distance(idx, spawn[pending, :2], pitch) >= sp.clearance
-                ok = np.all(~hit | (inside & free & clear), axis=1)
-                acc = pending[ok]
-                obj_pos[acc, k, :2], obj_yaw[acc, k] = pos[ok], yaw[ok]
-                pending = pending[~ok]
-                if len(pending) == 0:
-                    break
-            else:
-                raise ValueError(
-                    f"scene {desc.name}: could not place object slot {k} ({ob.assets[a]}) in "
-                    f"{len(pending)} layouts after {MAX_TRIES} tries; widen objects.distance or "
-                    f"the region, or lower the object, reserve or obstacle counts"
-                )
-        # Rasterize slot k for every layout (grouped by asset), and close its columns.
-        mask2d = np.zeros((n_layouts,) + grid[:2], bool)
-        for a, prep in enumerate(obj_prep):
-            rows = np.flatnonzero(slot_asset[:, k] == a)
-            if len(rows) == 0:
-                continue
-            yaw, pos = obj_yaw[rows, k], obj_pos[rows, k]
-            n_i, cells = _raster(prep, yaw, pos, np.ones(len(rows)), pitch, grid)
-            _paint(occ, rows, (n_i, cells), OBJECT0 + k)
-            mask2d[rows[n_i], cells[:, 0], cells[:, 1]] = True
-            vox_pos[rows, k, : n_vox[a]] = _rotate_xy(obj_vox[a].points, yaw) + pos[:, None, :]
-            vox_valid[rows, k, : n_vox[a]] = True
-            obj_class[rows, k] = manifest[ob.assets[a]].class_id
-        blocked |= _dilate_xy(mask2d, g_cells)
-    obj_asset = np.where(obj_class >= 0, slot_asset, 0).astype(np.int32)
-
-    # Spawn capsule must be free: guaranteed by the clearance rules, checked here.
-    cidx, chit = _capsule_cells(spawn, sp.capsule_radius, sp.capsule_height, pitch, grid)
-    cocc = occ[all_layouts[:, None], cidx[..., 0], cidx[..., 1], cidx[..., 2]]
-    if np.any(chit & (cocc != 0)):
-        bad = np.flatnonzero(np.any(chit & (cocc != 0), axis=1))
-        raise RuntimeError(f"scene {desc.name}: spawn capsule blocked in layouts {bad[:10]}")
-
-    # Asset tables (one dummy, all-empty asset when the scene has no objects).
-    g = voxel_resolution
-    if obj_vox:
-        asset_grid = np.stack([v.index_grid() for v in obj_vox])
-        asset_origin = np.stack([v.origin for v in obj_vox])
-        asset_pitch = np.array([v.pitch for v in obj_vox])
-    else:
-        asset_grid = np.full((1, g, g, g), -1, np.int32)
-        asset_origin, asset_pitch = np.zeros((1, 3)), np.ones(1)
+    spawn, spawn_yaw = _sample_spawn(desc, rng, num_layouts)
+    occ = _obstacle_occupancy(desc, rng, spawn, manifest, mesh_dir)
+    obj_vox = _object_voxels(desc, voxel_resolution, mesh_dir)
+    objs = _place_objects(desc, rng, rng_reserve, spawn, occ, obj_vox, manifest)
+    _check_spawn_free(desc, spawn, occ)
+    asset_grid, asset_origin, asset_pitch = _asset_tables(obj_vox, voxel_resolution)
+    obj_asset = np.where(objs.obj_class >= 0, objs.slot_asset, 0)
     return {
         "occ": occ,
-        "obj_class": obj_class,
-        "obj_asset": obj_asset,
-        "obj_pos": obj_pos.astype(np.float32),
-        "obj_yaw": obj_yaw.astype(np.float32),
-        "vox_pos": vox_pos.astype(np.float32),
-        "vox_valid": vox_valid,
+        "obj_class": objs.obj_class,
+        "obj_asset": obj_asset.astype(np.int32),
+        "obj_pos": objs.obj_pos.astype(np.float32),
+        "obj_yaw": objs.obj_yaw.astype(np.float32),
+        "vox_pos": objs.vox_pos.astype(np.float32),
+        "vox_valid": objs.vox_valid,
         "spawn_pos": spawn.astype(np.float32),
         "spawn_yaw": spawn_yaw.astype(np.float32),
         "asset_grid": asset_grid.astype(np.int32),
