@@ -150,6 +150,7 @@ def test_update_and_obs_match_reference(cfg):
         hits = np.zeros(cfg.grid_shape, np.int64)
         scan = np.zeros(cfg.grid_shape, bool)
         pos = rng.uniform(0.05, 0.95, 3) * size
+        total_new = 0
         for _step in range(4):
             pos = np.clip(pos + rng.normal(0, cfg.leaf / 2, 3), 0.5, size - 0.5).astype(np.float32)
             dirs = random_rays(rng, cfg.num_rays)
@@ -172,13 +173,16 @@ def test_update_and_obs_match_reference(cfg):
             assert abs(int(n_new) - n_ref) <= int(diff.sum())
             if diff.sum() == 0:
                 assert int(n_new) == n_ref
+            total_new += int(n_new)
             # Resync the reference on any (explained) rounding difference, then compare obs.
             leaf, hits, scan = got_leaf.copy(), got_hits.astype(np.int64), got_scan.copy()
             yaw = float(rng.uniform(-math.pi, math.pi))
             got = np.asarray(obs(state, pos, jnp.float32(yaw)))
             want = ref_obs(leaf, hits, p64, yaw, cfg)
             np.testing.assert_allclose(got, want, atol=2e-5, rtol=1e-5)
-        assert (leaf == oc.VISITED).sum() >= 1 and n_new >= 0
+        # The tree starts unknown and a leaf becomes known once, so the step counts add up to the
+        # known leaves: a count that took in leaves known before, or missed some, would not.
+        assert total_new == int((np.asarray(state.leaf) != oc.UNKNOWN).sum())
 
 
 def test_hand_case_one_axis_ray():
