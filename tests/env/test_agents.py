@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import pathlib
 import textwrap
 
@@ -66,7 +67,6 @@ def test_every_thesis_run_name_resolves(table):
         cfg = parse_agent(name)  # raises ValueError if the registry lacks the name
         assert cfg.base in list_agents()
         assert parse_agent(cfg.name) == cfg, name
-        assert hash(cfg) == hash(parse_agent(name))
 
 
 def test_list_agents_is_spec_base_list():
@@ -279,6 +279,71 @@ def test_agent_config_is_frozen_and_hashable():
     assert {a: 1}[b] == 1
     with pytest.raises(dataclasses.FrozenInstanceError):
         a.leaf_size = 16  # type: ignore[misc]
+
+
+def _other_values(cfg: AgentConfig, field: str) -> list:
+    """Values of ``field`` other than ``cfg``'s (valid on their own; combinations may not be)."""
+    value = getattr(cfg, field)
+    choices = {
+        "policy": agents.POLICIES,
+        "leaf_size": agents.LEAF_SIZES,
+        "grid_variant": agents.GRID_VARIANTS,
+        "scanner_variant": agents.SCANNER_VARIANTS,
+        "trainer": agents.TRAINERS,
+    }
+    if field in choices:
+        return [c for c in choices[field] if c != value]
+    if isinstance(value, bool):
+        return [not value]
+    if isinstance(value, float):
+        return [value / 2]
+    return [f"{value}-x"]  # name, base
+
+
+def _one_field_changes() -> dict[str, list[tuple[AgentConfig, AgentConfig]]]:
+    """Per field: pairs (config, copy with that field alone changed), for every valid change."""
+    out: dict[str, list[tuple[AgentConfig, AgentConfig]]] = {
+        f.name: [] for f in dataclasses.fields(AgentConfig)
+    }
+    # octree-4 has no voxel vision, so it can drop the grid; explorer-entropy-8 covers the rest.
+    for name in ("explorer-entropy-8", "octree-4"):
+        cfg = parse_agent(name)
+        for field, pairs in out.items():
+            for value in _other_values(cfg, field):
+                try:
+                    pairs.append((cfg, dataclasses.replace(cfg, **{field: value})))
+                except ValueError:
+                    pass  # an invalid combination, e.g. voxel vision without the grid
+    return out
+
+
+def test_configs_differing_in_one_field_are_distinct_cache_keys():
+    # The static config is a cache key (the env, its scene bank and the compiled programs are
+    # reused per config), so every field must take part in equality and hashing: a field left
+    # out would let two agents share one env.
+    from octovox_jax.env.env import make_config
+
+    changes = _one_field_changes()
+    assert all(changes.values()), [f for f, pairs in changes.items() if not pairs]
+    built: list[AgentConfig] = []
+
+    @functools.cache
+    def build(config) -> int:  # keyed as the env-building caches are: by the static config
+        built.append(config.agent)
+        return len(built) - 1
+
+    for field, pairs in changes.items():
+        for cfg, other in pairs:
+            assert other != cfg and hash(other) != hash(cfg), field
+            back = dataclasses.replace(other, **{field: getattr(cfg, field)})
+            assert back == cfg and hash(back) == hash(cfg), field
+            a, b = make_config(cfg, "island-small"), make_config(other, "island-small")
+            assert a != b and hash(a) != hash(b), field
+            assert built[build(b)] == other, field
+            assert build(a) != build(b), field
+            assert build(make_config(back, "island-small")) == build(a), field
+    # One entry per distinct config: the two bases and every change.
+    assert len(built) == 2 + sum(len(pairs) for pairs in changes.values())
 
 
 def test_agent_config_validates_fields():
