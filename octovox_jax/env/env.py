@@ -42,7 +42,6 @@ from octovox_jax.env.config import (
     thesis_leaf_count,
 )
 from octovox_jax.env.rewards import RewardInputs, reward_terms
-from octovox_jax.env.visibility import bank_scannable
 from octovox_jax.maps import octree as octree_lib
 from octovox_jax.maps.linger import (
     LingerConfig,
@@ -53,7 +52,8 @@ from octovox_jax.maps.linger import (
 )
 from octovox_jax.physics.config import DroneConfig, steady_speed
 from octovox_jax.physics.drone import Drone, DroneState
-from octovox_jax.scenes.bank import SceneBank, build_bank
+from octovox_jax.scenes.bank import SceneBank
+from octovox_jax.scenes.builder import build_bank
 from octovox_jax.scenes.descriptor import list_scenes, load_scene, with_respawn
 from octovox_jax.scenes.voxelize import bank_voxel_set, check_voxel_set
 from octovox_jax.semantics import detector as det_lib
@@ -61,6 +61,7 @@ from octovox_jax.semantics import entropy as ent_lib
 from octovox_jax.sensors import grid_sensor as grid_lib
 from octovox_jax.sensors import scanner as scan_lib
 from octovox_jax.sensors.raycast import RayAccel, RayConfig, build_ray_accel, cast_rays
+from octovox_jax.sensors.visibility import bank_scannable
 
 
 @dataclasses.dataclass(frozen=True)
