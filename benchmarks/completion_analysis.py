@@ -8,7 +8,7 @@ scanned) against all scannable voxels:
 - outward normal: which of the six faces of the voxel's cell are exposed in the asset's filled
   solid (bottom = -z, top = +z, side = a horizontal face; "edge" = only diagonally exposed);
 - height of the voxel centre above the ground (objects stand on z = 0);
-- from the visibility lattice (``env/visibility.py``, a random subset of ``--poses`` reachable
+- from the visibility lattice (``sensors/visibility.py``, a random subset of ``--poses`` reachable
   poses per asset): the share of reachable poses that see the voxel, and the highest and the
   farthest seeing pose (how low and how close the drone must fly);
 - in the layout: the distance from the voxel to the nearest obstacle or other object cell;

@@ -210,7 +210,7 @@ class OctovoxEnv(Env):
         valid = np.asarray(bank.vox_valid)
         vox = np.asarray(bank.vox_pos)
         # Voxels that no line of sight reaches (pockets) start out scanned, so that "every voxel
-        # scanned" is reachable; they are excluded from every count (env/visibility.py).
+        # scanned" is reachable; they are excluded from every count (sensors/visibility.py).
         scannable = bank_scannable(
             np.asarray(bank.asset_grid), np.asarray(bank.asset_origin),
             np.asarray(bank.asset_pitch), np.asarray(bank.obj_asset), valid,

@@ -1,8 +1,8 @@
 """The scene bank: many randomized layouts of one scene as dense device arrays.
 
-The contract between the host-side builder (``scenes.builder.build_bank``, NumPy) and everything on the step path
-(collisions, ray fan, scanner, octree, detector). The arrays are shared by every env and never
-copied per env: an env carries only the integer index of its layout.
+The contract between the host-side builder (``scenes.builder.build_bank``, NumPy) and everything
+on the step path (collisions, ray fan, scanner, octree, detector). The arrays are shared by every
+env and never copied per env: an env carries only the integer index of its layout.
 
 Metres, z up, the scene is the box ``[0, size)`` over the ground plane z = 0; occupancy cell
 (i, j, k) spans ``[i, i + 1) * pitch`` along x (likewise y, z). ``occ`` codes: 0 empty, 1 boundary
