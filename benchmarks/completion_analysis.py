@@ -34,7 +34,7 @@ from scipy import ndimage
 
 import octovox_jax as ov
 from octovox_jax.env import visibility as vis
-from octovox_jax.env.controller import ScriptedController
+from octovox_jax.eval.baselines import ScriptedController
 from octovox_jax.scenes.bank import OBSTACLE
 from octovox_jax.scenes.descriptor import load_scene
 

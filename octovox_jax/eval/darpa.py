@@ -33,14 +33,8 @@ from octovox_jax.env.agents import parse_agent
 from octovox_jax.env.env import OctovoxEnv
 from octovox_jax.eval import metrics as M
 from octovox_jax.eval import policy as policy_lib
-from octovox_jax.eval.rollout import (
-    Policy,
-    RolloutConfig,
-    RolloutResult,
-    random_policy,
-    run_rollout,
-    scripted_policy,
-)
+from octovox_jax.eval.baselines import random_policy, scripted_policy
+from octovox_jax.eval.rollout import Policy, RolloutConfig, RolloutResult, run_rollout
 
 TESTS = {"obj-goal": "darpa-obj", "env-goal": "darpa-env"}
 DARPA_MAX_STEPS = 8000  # decisions per DARPA test episode

@@ -5,10 +5,13 @@ A training run directory (``runs/<name>/`` by default) holds checkpoints written
 where ``state.npz`` is the whole trainer ``RunnerState`` and ``meta.json`` lists every leaf's
 path (``jax.tree_util.keystr``), shape and dtype plus free-form ``metadata``.
 
-Only the actor's parameters are needed here, so they are read straight from the leaves whose path
-starts with ``.params['actor']`` (no batched env state has to be rebuilt to load them), and their
-tree is rebuilt from those paths. They are then checked against a fresh ``ActorCritic`` actor for
-the *test* env's observation layout, so a run trained for another layout fails with one line.
+Only the actor's parameters are needed here. They are loaded by structure: the actor the run
+trained (``rl.networks.Actor`` for PPO, ``rl.sac.SACActor`` for SAC, ``algorithm``) is built for the
+run's network shape and observation layout, and its parameter tree is filled from the checkpoint's
+leaves under ``.params['actor']`` (both trainers keep it there; ``rl.checkpoint.load_subtree``), so
+no batched env state has to be rebuilt and a checkpoint cut down to the actor loads too. The run
+then acts through the acting layer's policy object (``rl.acting``: PPO's clipped Gaussian, SAC's
+``tanh``-squashed one), the trainer's own action mapping.
 
 The run's settings come from, in order: ``<run>/config.json`` (``rl.cli.run_training`` writes
 ``{"args": TrainArgs + env_overrides, "observation_size", "config": PPOConfig, "hparams"}``), then
@@ -19,8 +22,12 @@ the latest checkpoint's ``metadata`` (``{"config", "hparams", "update", "env_ste
     env overrides: ``args.env_overrides`` | ``env_overrides`` (the test replaces the scene-bank
         and episode-length ones, ``TEST_OWNED_OVERRIDES``)
     network: ``config.network`` | ``network`` (fields of ``rl.networks.NetworkConfig``)
-    action clip: ``config.action_clip`` | ``action_clip`` (default 3, ML-Agents)
-    observation size: ``observation_size`` | ``args.observation_size`` (checked when present)
+    algorithm: ``algorithm`` (default: "sac" for a checkpoint of ``rl.sac.SACRunner``, else "ppo")
+    action clip: ``config.action_clip`` | ``action_clip`` (PPO; default 3, ML-Agents)
+    SAC's log-std clamp and tanh epsilon: ``config.log_std_min``, ``config.log_std_max``,
+        ``config.tanh_eps`` (``rl.sac.SACConfig``'s defaults)
+    observation size: ``observation_size`` | ``args.observation_size`` (else the checkpointed
+        env state's observation shapes, less the env axis)
 """
 
 from __future__ import annotations
@@ -28,23 +35,27 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from octovox_jax.env.env import OctovoxEnv, OctovoxState
 from octovox_jax.eval.rollout import Policy
+from octovox_jax.rl import acting
 from octovox_jax.rl import checkpoint as ckpt_lib
 from octovox_jax.rl.networks import Actor, NetworkConfig, example_obs
+from octovox_jax.rl.sac import SACActor, SACConfig
 
 DEFAULT_RUNS_DIR = "runs"
 RUN_CONFIG_FILE = "config.json"
-ACTOR_PREFIX = ".params['actor']"
+ACTOR_PREFIX = ".params['actor']"  # where both trainers' runner states keep the actor
+OBS_PREFIX = ".env_state.obs"  # the checkpointed batched env state's observation, leaves [B, ...]
+SAC_MARK = ".target_value"  # a field only rl.sac.SACRunner has
+ALGORITHMS = ("ppo", "sac")
+ACTION_SIZE = 4  # the drone's action (forward, lateral, vertical, yaw), OctovoxEnv.action_size
 # Env overrides that belong to the training setup, not to the agent's observation layout: the
 # evaluation replaces them (the test scene's own bank, the test episode length).
 TEST_OWNED_OVERRIDES = ("num_layouts", "bank_seed", "max_steps", "scene")
@@ -65,8 +76,10 @@ class LoadedRun:
         scene: the scene it was trained on.
         env_overrides: the env overrides it was trained with.
         network: the actor's network shape.
-        action_clip: env action = clip(a, -c, c) / c (ML-Agents: 3).
+        action_clip: PPO's env action = clip(a, -c, c) / c (ML-Agents: 3).
         actor_params: the actor's parameter tree.
+        algorithm: the trainer, "ppo" or "sac".
+        config: the trainer config recorded with the run (SAC's log-std clamp is read from it).
         checkpoint: the checkpoint folder read.
         step: the checkpoint's step.
         observation_size: the observation sizes recorded with the run (None if not recorded).
@@ -83,6 +96,42 @@ class LoadedRun:
     checkpoint: Path | None = None
     step: int = 0
     observation_size: dict | None = None
+    algorithm: str = "ppo"
+    config: dict = field(default_factory=dict)
+
+
+def actor_module(algorithm: str, network: NetworkConfig, action_size: int = ACTION_SIZE):
+    """The actor network a run of ``algorithm`` trained (PPO's ``Actor``, SAC's ``SACActor``)."""
+    if algorithm == "sac":
+        return SACActor(network, action_size)
+    return Actor(network, action_size)
+
+
+def acting_policy(run: LoadedRun, action_size: int = ACTION_SIZE):
+    """The run's policy object (``rl.acting``); act with ``.act(run.actor_params, obs, key)``."""
+    actor = actor_module(run.algorithm, run.network, action_size)
+    if run.algorithm == "sac":
+        c = run.config
+        return acting.SquashedGaussianPolicy(
+            actor,
+            float(c.get("log_std_min", SACConfig.log_std_min)),
+            float(c.get("log_std_max", SACConfig.log_std_max)),
+            float(c.get("tanh_eps", SACConfig.tanh_eps)),
+        )
+    return acting.GaussianPolicy(actor, run.action_clip)
+
+
+def actor_shapes(
+    algorithm: str, network: NetworkConfig, observation_size: dict, action_size: int = ACTION_SIZE
+) -> Any:
+    """The actor's parameter tree as ``jax.ShapeDtypeStruct``s for an observation layout."""
+    actor = actor_module(algorithm, network, action_size)
+    obs = example_obs(observation_size, 1)
+    return jax.eval_shape(lambda: actor.init(jax.random.PRNGKey(0), obs))["params"]
+
+
+def _layout(sizes: dict) -> dict[str, tuple[int, ...]]:
+    return {k: (v,) if isinstance(v, int) else tuple(v) for k, v in sizes.items()}
 
 
 def is_run_dir(path: str | os.PathLike) -> bool:
@@ -130,33 +179,16 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _keys(path: str) -> list[str]:
-    """``"['actor']['Dense_0']['kernel']"`` -> ``["actor", "Dense_0", "kernel"]``."""
-    return re.findall(r"\['([^']*)'\]", path)
-
-
-def _actor_from_npz(ckpt: Path, meta: dict) -> dict:
-    """The actor's parameter tree from a checkpoint's leaves under ``.params['actor']``."""
-    state = ckpt / "state.npz"
-    if not state.is_file():
-        raise RunError(f"checkpoint {ckpt} has no state.npz")
-    tree: dict = {}
-    try:
-        with np.load(state, allow_pickle=False) as npz:
-            for i, leaf in enumerate(meta["leaves"]):
-                path = leaf["path"]
-                if not path.startswith(ACTOR_PREFIX):
-                    continue
-                node = tree
-                keys = _keys(path[len(ACTOR_PREFIX) :])
-                for k in keys[:-1]:
-                    node = node.setdefault(k, {})
-                node[keys[-1]] = jnp.asarray(npz[f"leaf_{i:05d}"])
-    except (OSError, ValueError, KeyError) as e:
-        raise RunError(f"checkpoint {ckpt}: unreadable state.npz ({e})") from e
-    if not tree:
-        raise RunError(f"checkpoint {ckpt} holds no actor parameters ({ACTOR_PREFIX}...)")
-    return tree
+def _checkpoint_observation_size(meta: dict) -> dict | None:
+    """The observation layout of the checkpointed env state (its leaves less the env axis)."""
+    sizes = {}
+    for leaf in meta["leaves"]:
+        path = leaf["path"]
+        if path == OBS_PREFIX:
+            sizes["state"] = tuple(leaf["shape"][1:])  # a bare array (rl.storage.as_obs_dict)
+        elif path.startswith(OBS_PREFIX + "['") and path.endswith("']"):
+            sizes[path[len(OBS_PREFIX) + 2 : -2]] = tuple(leaf["shape"][1:])
+    return sizes or None
 
 
 def load_run(run_dir: str | os.PathLike) -> LoadedRun:
@@ -196,11 +228,30 @@ def load_run(run_dir: str | os.PathLike) -> LoadedRun:
     names = {f.name for f in fields(NetworkConfig)}
     network = NetworkConfig(**{k: v for k, v in net.items() if k in names})
     clip = float(_get(merged, "config.action_clip", "action_clip") or 3.0)
+    algorithm = _get(merged, "algorithm")
+    if algorithm is None:
+        sac = any(leaf["path"].startswith(SAC_MARK) for leaf in meta["leaves"])
+        algorithm = "sac" if sac else "ppo"
+    if algorithm not in ALGORITHMS:
+        raise RunError(f"run {path}: unknown algorithm {algorithm!r}; valid: {ALGORITHMS}")
+    sizes = _get(merged, "observation_size", "args.observation_size")
+    sizes = _checkpoint_observation_size(meta) if sizes is None else sizes
+    if sizes is None:
+        raise RunError(f"run {path}: no observation sizes recorded in {RUN_CONFIG_FILE} or {ckpt}")
+    sizes = _layout(sizes)
+    shapes = actor_shapes(algorithm, network, sizes)
+    try:
+        actor_params = ckpt_lib.load_subtree(ckpt, shapes, ACTOR_PREFIX)
+    except ckpt_lib.CheckpointError as e:
+        raise RunError(
+            f"run {path} does not hold the {algorithm.upper()} actor of its network and "
+            f"observations {sizes}: {e}"
+        ) from e
     return LoadedRun(
         path=path, name=path.name, agent=str(agent), scene=str(scene), env_overrides=overrides,
-        network=network, action_clip=clip, actor_params=_actor_from_npz(ckpt, meta),
-        checkpoint=ckpt, step=int(meta.get("step", 0)),
-        observation_size=_get(merged, "observation_size", "args.observation_size"),
+        network=network, action_clip=clip, actor_params=actor_params, checkpoint=ckpt,
+        step=int(meta.get("step", 0)), observation_size=sizes, algorithm=algorithm,
+        config=dict(_get(merged, "config") or {}),
     )  # fmt: skip
 
 
@@ -212,38 +263,25 @@ def test_overrides(run: LoadedRun) -> dict:
 def check_compatible(run: LoadedRun, env: OctovoxEnv, test: str) -> None:
     """Raise a one-line ``RunError`` when the run's actor cannot read the test env's observations.
 
+    The actor was loaded for the run's observation layout (``load_run``), so the layouts must be
+    equal.
+
     Args:
         run: the loaded run.
         env: the test env (built with the run's agent and overrides).
         test: the test's name, for the message.
     """
-    want = {k: tuple(v) for k, v in env.observation_size.items()}
-    if run.observation_size is not None:
-        have = {k: tuple(v) if not isinstance(v, int) else (v,) for k, v in
-                run.observation_size.items()}  # fmt: skip
-        if have != want:
-            raise RunError(
-                f"run {run.name} was trained for observations {have}, the {test} test gives "
-                f"{want} (agent {run.agent}): it cannot be evaluated there"
-            )
-    actor = Actor(run.network, env.action_size)
-    expected = jax.eval_shape(lambda: actor.init(jax.random.PRNGKey(0), example_obs(want, 1)))
-    exp_flat = {jax.tree_util.keystr(p): v.shape for p, v in
-                jax.tree_util.tree_flatten_with_path(expected["params"])[0]}  # fmt: skip
-    got_flat = {jax.tree_util.keystr(p): np.shape(v) for p, v in
-                jax.tree_util.tree_flatten_with_path(run.actor_params)[0]}  # fmt: skip
-    if exp_flat != got_flat:
-        diff = sorted(k for k in exp_flat.keys() | got_flat.keys()
-                      if exp_flat.get(k) != got_flat.get(k))  # fmt: skip
-        k = diff[0]
+    want = _layout(env.observation_size)
+    have = _layout(run.observation_size or {})
+    if have != want:
         raise RunError(
-            f"run {run.name} (agent {run.agent}) does not fit the {test} test's observations "
-            f"{want}: actor parameter {k} is {got_flat.get(k)}, the layout needs {exp_flat.get(k)}"
+            f"run {run.name} was trained for observations {have}, the {test} test gives "
+            f"{want} (agent {run.agent}): it cannot be evaluated there"
         )
 
 
 def network_policy(run: LoadedRun, env: OctovoxEnv, deterministic: bool = False) -> Policy:
-    """The run's actor as a batched policy.
+    """The run's actor (PPO or SAC) as a batched evaluation policy.
 
     Args:
         run: the loaded run.
@@ -252,20 +290,15 @@ def network_policy(run: LoadedRun, env: OctovoxEnv, deterministic: bool = False)
             ML-Agents' inference does unless "deterministic inference" is set.
 
     Returns:
-        ``policy(obs, core, key) -> f32[E, 4]``: ``clip(a, -c, c) / c`` of the (sampled) action,
-        the trainer's own action mapping.
+        ``policy(obs, core, key) -> f32[E, 4]``: the trainer's own action mapping of the
+        (sampled) action (PPO ``clip(a, -c, c) / c``, SAC ``tanh``).
     """
-    actor = Actor(run.network, env.action_size)
+    pol = acting_policy(run, env.action_size)
     params = run.actor_params
-    clip = run.action_clip
     keys = tuple(env.observation_size)
 
     def act(obs: dict, core: OctovoxState, key: jax.Array) -> jax.Array:
         del core
-        mean, log_std = actor.apply({"params": params}, {k: obs[k] for k in keys})
-        a = mean
-        if not deterministic:
-            a = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
-        return jnp.clip(a, -clip, clip) / clip
+        return pol.act(params, {k: obs[k] for k in keys}, key, deterministic)
 
     return act

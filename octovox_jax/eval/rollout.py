@@ -24,10 +24,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import State
+from brax.envs.wrappers.training import VmapWrapper
 from flax import struct
 
 from octovox_jax.env.env import OctovoxEnv, OctovoxState
 from octovox_jax.maps import octree as octree_lib
+from octovox_jax.rl import acting
 
 # policy(obs, core, key) -> f32[E, 4] actions in [-1, 1]: obs is the batched observation pytree,
 # core the batched OctovoxState (privileged: only the scripted baseline reads it).
@@ -146,6 +148,8 @@ class Evaluator:
         self.cfg = cfg
         self.max_steps = int(max_steps)
         self.chunk = min(cfg.chunk, self.max_steps)
+        # The episodes side by side, without auto-reset (an episode that ends is frozen).
+        self.batched_env = VmapWrapper(env)
         self._reset = jax.jit(self._reset_fn)
         self._chunk = jax.jit(self._chunk_fn)
 
@@ -168,8 +172,12 @@ class Evaluator:
         key, k_act = jax.random.split(carry.key)
         state = carry.state
         core = state.pipeline_state
-        action = self.policy(state.obs, core, k_act)
-        new = jax.vmap(env.step)(state, action)
+
+        def act(obs, k):
+            return self.policy(obs, core, k), {}
+
+        new, _ = acting.actor_step(self.batched_env, state, act, k_act)
+        # Evaluation bookkeeping on top of the shared step: coverage, path, frozen episodes.
         ncore = new.pipeline_state
         coverage = self._coverage(ncore)
         done = new.done > 0
@@ -281,32 +289,6 @@ def run_rollout(
     """
     limit = env.config.episode.max_steps if max_steps is None else max_steps
     return Evaluator(env, policy, cfg, limit).run(progress)
-
-
-# -------------------------------------------------------------------------------- baselines
-
-
-def random_policy(action_size: int = 4) -> Policy:
-    """Uniform actions in [-1, 1] (the thesis' random agent)."""
-
-    def act(obs: dict, core: OctovoxState, key: jax.Array) -> jax.Array:
-        n = core.steps.shape[0]
-        return jax.random.uniform(key, (n, action_size), minval=-1.0, maxval=1.0)
-
-    return act
-
-
-def scripted_policy(env: OctovoxEnv) -> Policy:
-    """The env's scripted controller (privileged: it reads the object centres), vmapped."""
-    from octovox_jax.env.controller import ScriptedController
-
-    ctrl = jax.vmap(ScriptedController(env))
-
-    def act(obs: dict, core: OctovoxState, key: jax.Array) -> jax.Array:
-        del obs, key
-        return ctrl(core)
-
-    return act
 
 
 class ProgressPrinter:

@@ -20,28 +20,27 @@ import numpy as np
 
 import octovox_jax
 from octovox_jax.eval import policy as policy_lib
-from octovox_jax.eval.rollout import RolloutConfig, random_policy, run_rollout
-from octovox_jax.rl.networks import Actor
+from octovox_jax.eval.baselines import random_policy
+from octovox_jax.eval.rollout import RolloutConfig, run_rollout
 
 
 def stacked_policy(runs: Sequence[policy_lib.LoadedRun], env, episodes: int):
     """A batched policy over ``len(runs) * episodes`` episodes: rows ``s * episodes ...`` act with
-    run ``s``'s actor. Returns ``policy(obs, core, key) -> f32[S * E, 4]``."""
-    r0 = runs[0]
-    actor = Actor(r0.network, env.action_size)
+    run ``s``'s actor (PPO or SAC, as the runs were trained). Returns ``policy(obs, core, key) ->
+    f32[S * E, 4]``."""
+    pol = policy_lib.acting_policy(runs[0], env.action_size)
     params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[r.actor_params for r in runs])
     n = len(runs)
-    clip = r0.action_clip
     keys = tuple(env.observation_size)
 
     def act(obs: dict, core, key: jax.Array) -> jax.Array:
         del core
         o = {k: obs[k].reshape(n, episodes, *obs[k].shape[1:]) for k in keys}
-        mean, log_std = jax.vmap(lambda p, x: actor.apply({"params": p}, x))(params, o)
+        mean, log_std = jax.vmap(pol.distribution)(params, o)
         if log_std.ndim < mean.ndim:  # a state-independent log std: [S, A] -> [S, 1, A]
             log_std = log_std[:, None]
-        a = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
-        return (jnp.clip(a, -clip, clip) / clip).reshape(n * episodes, -1)
+        noise = jax.random.normal(key, mean.shape, mean.dtype)
+        return pol.env_action(mean, log_std, noise).reshape(n * episodes, -1)
 
     return act
 

@@ -345,6 +345,48 @@ def load_checkpoint(path: str | os.PathLike, target: PyTree) -> tuple[PyTree, di
     return jax.tree_util.tree_unflatten(treedef, out), meta
 
 
+def load_subtree(path: str | os.PathLike, target: PyTree, prefix: str) -> PyTree:
+    """Restore the part of a checkpoint under ``prefix`` into the structure of ``target``.
+
+    The leaf of ``target`` at path ``p`` is the checkpoint's leaf named ``prefix + keystr(p)``
+    (e.g. ``prefix=".params['actor']"`` and an actor's parameter tree), so only those arrays are
+    read; a checkpoint cut down to them (``state.npz`` without the other leaves) loads too.
+
+    Args:
+        path: a checkpoint folder.
+        target: the subtree's expected structure, shapes and dtypes (arrays or
+            ``jax.ShapeDtypeStruct``).
+        prefix: the subtree's path in the checkpointed state (``jax.tree_util.keystr`` form).
+
+    Raises:
+        CheckpointError: missing files, checksum mismatch, unreadable arrays, a leaf of ``target``
+            the checkpoint lacks, or one of another shape or dtype.
+    """
+    path = Path(path)
+    meta = verify_checkpoint(path)
+    index = {info["path"]: i for i, info in enumerate(meta["leaves"])}
+    target_leaves, treedef = jax.tree_util.tree_flatten_with_path(target)
+    out = []
+    try:
+        with np.load(path / _STATE, allow_pickle=False) as npz:
+            for tpath, tleaf in target_leaves:
+                name = prefix + jax.tree_util.keystr(tpath)
+                want = (tuple(tleaf.shape), np.dtype(tleaf.dtype))
+                if name not in index:
+                    raise CheckpointError(f"checkpoint {path} has no {name} {want[0]}")
+                info = meta["leaves"][index[name]]
+                have = (tuple(info["shape"]), np.dtype(info["dtype"]))
+                if have != want:
+                    raise CheckpointError(
+                        f"checkpoint {path}: {name} is {have[0]} {have[1]}, expected "
+                        f"{want[0]} {want[1]}"
+                    )
+                out.append(jnp.asarray(npz[f"leaf_{index[name]:05d}"]))
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as e:
+        raise CheckpointError(f"checkpoint {path}: unreadable {_STATE} ({e})") from e
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
 def restore_latest(run_dir: str | os.PathLike, target: PyTree) -> tuple[PyTree, dict]:
     """``load_checkpoint(latest_checkpoint(run_dir), target)``."""
     return load_checkpoint(latest_checkpoint(run_dir), target)

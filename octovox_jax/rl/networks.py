@@ -170,7 +170,7 @@ class Conv(nn.Module):
         return y + bias
 
 
-def _dense(features: int, gain: float = 1.0, name: str | None = None) -> nn.Dense:
+def dense(features: int, gain: float = 1.0, name: str | None = None) -> nn.Dense:
     return nn.Dense(
         features, kernel_init=kaiming_normal(gain), bias_init=nn.initializers.zeros, name=name
     )
@@ -201,7 +201,7 @@ class SimpleVisualEncoder(nn.Module):
         x = nn.leaky_relu(Conv(16, 8, 4, impl=self.conv_impl)(x))
         x = nn.leaky_relu(Conv(32, 4, 2, impl=self.conv_impl)(x))
         x = x.reshape(x.shape[0], -1)
-        return nn.leaky_relu(_dense(self.output_size, 1.41)(x))
+        return nn.leaky_relu(dense(self.output_size, 1.41)(x))
 
 
 class NatureVisualEncoder(nn.Module):
@@ -216,7 +216,7 @@ class NatureVisualEncoder(nn.Module):
         x = nn.leaky_relu(Conv(64, 4, 2, impl=self.conv_impl)(x))
         x = nn.leaky_relu(Conv(64, 3, 1, impl=self.conv_impl)(x))
         x = x.reshape(x.shape[0], -1)
-        return nn.leaky_relu(_dense(self.output_size, 1.41)(x))
+        return nn.leaky_relu(dense(self.output_size, 1.41)(x))
 
 
 class _ResNetBlock(nn.Module):
@@ -246,7 +246,7 @@ class ResNetVisualEncoder(nn.Module):
             for _ in range(self.blocks_per_stack):
                 x = _ResNetBlock(ch, self.conv_impl)(x)
         x = nn.swish(x).reshape(x.shape[0], -1)
-        return nn.relu(_dense(self.output_size, 1.41)(x))
+        return nn.relu(dense(self.output_size, 1.41)(x))
 
 
 class SmallVisualEncoder(nn.Module):
@@ -260,7 +260,7 @@ class SmallVisualEncoder(nn.Module):
         x = nn.leaky_relu(Conv(35, 3, 1, impl=self.conv_impl)(x))
         x = nn.leaky_relu(Conv(144, 3, 1, impl=self.conv_impl)(x))
         x = x.reshape(x.shape[0], -1)
-        return nn.leaky_relu(_dense(self.output_size, 1.41)(x))
+        return nn.leaky_relu(dense(self.output_size, 1.41)(x))
 
 
 class FullyConnectedVisualEncoder(nn.Module):
@@ -272,7 +272,7 @@ class FullyConnectedVisualEncoder(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         x = x.reshape(x.shape[0], -1)
-        return nn.leaky_relu(_dense(self.output_size, 1.41)(x))
+        return nn.leaky_relu(dense(self.output_size, 1.41)(x))
 
 
 VISUAL_ENCODERS: dict[str, type[nn.Module]] = {
@@ -298,7 +298,7 @@ class LinearEncoder(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for _ in range(self.num_layers):
-            x = nn.swish(_dense(self.hidden_units)(x))
+            x = nn.swish(dense(self.hidden_units)(x))
         return x
 
 
@@ -349,7 +349,7 @@ class Actor(nn.Module):
     def __call__(self, obs: Obs) -> tuple[jax.Array, jax.Array]:
         """Returns ``(mean f32[N, A], log_std f32[A])``."""
         h = NetworkBody(self.cfg)(obs)
-        mean = _dense(self.action_size, 0.2, name="mu")(h)
+        mean = dense(self.action_size, 0.2, name="mu")(h)
         log_std = self.param("log_std", nn.initializers.zeros, (self.action_size,))
         return mean, log_std
 

@@ -113,6 +113,10 @@ def adam_update(
     return new_params, AdamState(count=count, mu=mu, nu=nu)
 
 
+# The decay schedules of learning rate, beta and epsilon: ML-Agents' linear DecayedValue, or none.
+SCHEDULES = ("linear", "constant")
+
+
 def linear_decay(
     initial: jax.Array | float,
     final: jax.Array | float,

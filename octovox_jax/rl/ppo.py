@@ -60,6 +60,7 @@ from flax import struct
 from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
+from octovox_jax.rl import acting
 from octovox_jax.rl.gae import compute_gae, normalize_advantages
 from octovox_jax.rl.icm import ICM, ICMConfig, icm_loss, intrinsic_rewards
 from octovox_jax.rl.losses import (
@@ -70,6 +71,7 @@ from octovox_jax.rl.losses import (
 )
 from octovox_jax.rl.networks import ActorCritic, NetworkConfig, example_obs
 from octovox_jax.rl.optim import (
+    SCHEDULES,
     AdamConfig,
     AdamState,
     adam_init,
@@ -86,7 +88,6 @@ from octovox_jax.rl.storage import (
 )
 
 Metrics = dict[str, jax.Array]
-SCHEDULES = ("linear", "constant")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -349,43 +350,43 @@ class PPOTrainer:
         )
 
     # ------------------------------------------------------------------------------------------
-    # One update
+    # One update: ROLLOUT -> REWARDS AND GAE -> EPOCHS -> MINIBATCHES -> metrics
     # ------------------------------------------------------------------------------------------
+
+    @property
+    def policy(self) -> acting.GaussianPolicy:
+        """The acting policy (its parameters are ``params["actor"]``)."""
+        return acting.GaussianPolicy(self.ac.actor, self.cfg.action_clip)
 
     def _rollout(
         self, params: dict, env_state: State, key: jax.Array
     ) -> tuple[State, Rollout, Metrics]:
-        cfg, ac = self.cfg, self.ac
+        cfg, ac, policy = self.cfg, self.ac, self.policy
 
-        def env_step(state, step_key):
-            stored = encode_obs(as_obs_dict(state.obs), cfg.image_dtype)
-            obs = decode_obs(stored)  # the policy acts on what the buffer keeps
-            mean, log_std = ac.policy(params, obs)
+        def act(obs, step_key):
+            stored = encode_obs(as_obs_dict(obs), cfg.image_dtype)
+            seen = decode_obs(stored)  # the policy acts on what the buffer keeps
             noise = self._local_slice(
                 jax.random.normal(step_key, (cfg.num_envs, self.action_size), jnp.float32)
             )
-            action = mean + jnp.exp(log_std) * noise
-            log_prob = gaussian_log_prob(action, mean, log_std)
-            value = ac.value(params, obs)
-            env_action = jnp.clip(action, -cfg.action_clip, cfg.action_clip) / cfg.action_clip
-            nxt = self.env.step(state, env_action)
-            done = nxt.done
+            env_action, action, log_prob = policy.sample(params["actor"], seen, noise)
+            return env_action, (stored, action, log_prob, ac.value(params, seen))
+
+        def observe(carry, tr: acting.Transition):
+            nxt = tr.next_state
+            end = acting.auto_reset_info(nxt)
             final_value = None
-            if "final_obs" in nxt.info:
+            if end.final_obs is not None:
                 # The truncation bootstrap V(s_T) from the env's pre-reset observation.
-                final_value = ac.value(params, quantize_obs(nxt.info["final_obs"], cfg.image_dtype))
-            ep = {k: jnp.sum(v * done) for k, v in nxt.info["episode_metrics"].items()}
-            step_metrics = {k: jnp.mean(v) for k, v in nxt.metrics.items()}
-            out = (
-                stored, action, log_prob, value, nxt.reward, done, nxt.info["truncation"],
-                final_value,
-            )  # fmt: skip
-            return nxt, (out, ep, jnp.sum(done), step_metrics)
+                final_value = ac.value(params, quantize_obs(end.final_obs, cfg.image_dtype))
+            stored, action, log_prob, value = tr.extras
+            out = (stored, action, log_prob, value, nxt.reward, nxt.done, end.truncation,
+                   final_value)  # fmt: skip
+            return carry, (out, acting.step_stats(nxt))
 
         # ================================ ROLLOUT ================================
-        step_keys = jax.random.split(key, cfg.rollout_length)
-        env_state, (out, ep_sums, ep_count, step_metrics) = jax.lax.scan(
-            env_step, env_state, step_keys
+        env_state, _, (out, stats) = acting.unroll(
+            self.env, env_state, act, key, cfg.rollout_length, observe
         )
         obs, actions, log_probs, values, rewards, dones, truncations, final_values = out
         last_obs = encode_obs(as_obs_dict(env_state.obs), cfg.image_dtype)
@@ -395,16 +396,154 @@ class PPOTrainer:
         rollout = Rollout(
             obs_seq, actions, log_probs, values, rewards, dones, truncations, final_values
         )
-
-        count = self._psum(jnp.sum(ep_count))
-        metrics = {
-            f"episode/{k}": self._psum(jnp.sum(v)) / jnp.maximum(count, 1.0)
-            for k, v in ep_sums.items()
-        }
-        metrics["episode/count"] = count
-        metrics.update({f"env/{k}": self._pmean(jnp.mean(v)) for k, v in step_metrics.items()})
-        metrics["env/reward_mean"] = self._pmean(jnp.mean(rewards))
+        metrics = acting.rollout_metrics(stats, rewards, self._psum, self._pmean)
         return env_state, rollout, metrics
+
+    def _schedules(self, update_step: jax.Array, hp: PPOHParams):
+        """``(env_steps, lr, beta, clip_eps)`` at the env-step count after this update's rollout
+        (ML-Agents' get_current_step)."""
+        cfg = self.cfg
+        env_steps = (update_step + 1).astype(jnp.float32) * cfg.samples_per_update
+        if cfg.schedule == "linear":
+            lr = linear_decay(hp.learning_rate, hp.learning_rate_final, env_steps, cfg.total_steps)
+            beta = linear_decay(hp.entropy_coef, hp.entropy_coef_final, env_steps, cfg.total_steps)
+            clip_eps = linear_decay(hp.clip_eps, hp.clip_eps_final, env_steps, cfg.total_steps)
+        else:
+            lr, beta, clip_eps = hp.learning_rate, hp.entropy_coef, hp.clip_eps
+        return env_steps, lr, beta, clip_eps
+
+    def _advantages(
+        self, runner: RunnerState, ro: Rollout, hp: PPOHParams, metrics: Metrics
+    ) -> tuple[jax.Array, jax.Array]:
+        """Per-signal GAE (extrinsic, and curiosity with the ICM), their mean, standardized.
+
+        Returns:
+            ``(advantage f32[T, B], returns f32[T, B, S])``; adds ``icm/reward_mean`` to
+            ``metrics`` with the ICM.
+        """
+        cfg, ac = self.cfg, self.ac
+        # =========================== REWARDS AND GAE ===========================
+        last_obs = decode_obs(jax.tree_util.tree_map(lambda x: x[-1], ro.obs))
+        last_values = ac.value(runner.params, last_obs)  # [B, S]
+        final = ro.final_values  # None: V(s_{T-1}) stands in for V(s_T) (rl.gae)
+        adv, ret = compute_gae(
+            ro.rewards * hp.extrinsic_strength, ro.values[..., 0], ro.dones, ro.truncations,
+            last_values[:, 0], hp.gamma, hp.gae_lambda,
+            truncation_values=None if final is None else final[..., 0],
+        )  # fmt: skip
+        advantages, returns = [adv], [ret]
+        if self.icm is not None:
+            # No curiosity before the ICM has been trained once (ML-Agents' _has_updated_once),
+            # none across an auto-reset.
+            trained = (runner.update_step > 0).astype(jnp.float32)
+            r_int = intrinsic_rewards(
+                self.icm, runner.icm_params, ro.obs, ro.actions, hp.icm_strength
+            )
+            r_int = r_int * (1.0 - ro.dones) * trained
+            # ignore_done: every episode end bootstraps the curiosity value like a truncation.
+            adv_i, ret_i = compute_gae(
+                r_int, ro.values[..., 1], ro.dones, jnp.ones_like(ro.dones), last_values[:, 1],
+                hp.icm_gamma, hp.gae_lambda,
+                truncation_values=None if final is None else final[..., 1],
+            )  # fmt: skip
+            advantages.append(adv_i)
+            returns.append(ret_i)
+            metrics["icm/reward_mean"] = self._pmean(jnp.mean(r_int))
+        # ML-Agents' global advantage: the mean over reward signals.
+        advantage = jnp.mean(jnp.stack(advantages), axis=0)
+        if cfg.normalize_advantages:
+            advantage = normalize_advantages(advantage, self.axis_name)
+        return advantage, jnp.stack(returns, axis=-1)
+
+    def _batch(self, ro: Rollout, advantage: jax.Array, returns: jax.Array) -> Batch:
+        """The update buffer, flattened to N = T x B_local samples."""
+        n_local = self.cfg.rollout_length * self.local_envs
+
+        def flat(x):
+            return x.reshape((n_local,) + x.shape[2:])
+
+        return Batch(
+            # [(T + 1) * B, ...]: sample i's observation, and at i + B the one after its action.
+            obs=jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), ro.obs),
+            next_obs={},  # gathered from obs at i + B
+            actions=flat(ro.actions),
+            log_probs=flat(ro.log_probs),
+            values=flat(ro.values),
+            returns=flat(returns),
+            advantages=flat(advantage),
+            valid=flat(1.0 - ro.dones),
+        )
+
+    def _gather(self, data: Batch, idx: jax.Array) -> Batch:
+        """Minibatch ``idx`` i32[M] of the update buffer, observations decoded to f32."""
+
+        def take(x, i):
+            return jnp.take(x, i, axis=0)
+
+        return Batch(
+            obs=decode_obs(jax.tree_util.tree_map(lambda x: take(x, idx), data.obs)),
+            next_obs=decode_obs(
+                jax.tree_util.tree_map(lambda x: take(x, idx + self.local_envs), data.obs)
+            )
+            if self.icm is not None
+            else {},
+            actions=take(data.actions, idx),
+            log_probs=take(data.log_probs, idx),
+            values=take(data.values, idx),
+            returns=take(data.returns, idx),
+            advantages=take(data.advantages, idx),
+            valid=take(data.valid, idx),
+        )
+
+    def _minibatch_step(self, carry, mb: Batch, lr, beta, clip_eps, hp: PPOHParams):
+        """One gradient step of the policy and critic (and of the ICM) on minibatch ``mb``."""
+        cfg = self.cfg
+        params, opt_state, icm_params, icm_opt_state = carry
+        (_, aux), grads = jax.value_and_grad(self._ppo_loss, has_aux=True)(
+            params, mb, beta, clip_eps, hp
+        )
+        grads = self._pmean(grads)
+        grads, grad_norm = clip_by_global_norm(grads, hp.max_grad_norm)
+        params, opt_state = adam_update(grads, opt_state, params, lr, cfg.adam)
+        aux["losses/grad_norm"] = grad_norm
+        if self.icm is not None:
+            count = self._pmean(jnp.sum(mb.valid))
+            (_, (fwd, inv)), icm_grads = jax.value_and_grad(
+                functools.partial(icm_loss, self.icm), has_aux=True
+            )(icm_params, mb.obs, mb.next_obs, mb.actions, mb.valid, count)
+            icm_grads = self._pmean(icm_grads)
+            icm_params, icm_opt_state = adam_update(
+                icm_grads, icm_opt_state, icm_params, hp.icm_learning_rate, cfg.adam
+            )
+            aux["icm/forward_loss"] = fwd
+            aux["icm/inverse_loss"] = inv
+        return (params, opt_state, icm_params, icm_opt_state), aux
+
+    def _learn(self, runner: RunnerState, data: Batch, key: jax.Array, lr, beta, clip_eps,
+               hp: PPOHParams):  # fmt: skip
+        """``num_epochs`` shuffled passes of minibatch steps over the update buffer ``data``.
+
+        Returns:
+            ``((params, opt_state, icm_params, icm_opt_state), aux)``, aux stacked to
+            f32[num_epochs, num_minibatches] per metric.
+        """
+        cfg = self.cfg
+        n_local = cfg.rollout_length * self.local_envs
+
+        def minibatch(carry, idx):
+            return self._minibatch_step(carry, self._gather(data, idx), lr, beta, clip_eps, hp)
+
+        # ================================ EPOCHS ================================
+        def epoch(carry, epoch_key):
+            # Each device shuffles its own shard; the minibatch is the union over devices.
+            k = jax.random.fold_in(epoch_key, self._device_index())
+            perm = jax.random.permutation(k, n_local)
+            idx = perm.reshape(cfg.num_minibatches, self.local_minibatch)
+            # ============================= MINIBATCHES =============================
+            return jax.lax.scan(minibatch, carry, idx)
+
+        carry = (runner.params, runner.opt_state, runner.icm_params, runner.icm_opt_state)
+        return jax.lax.scan(epoch, carry, jax.random.split(key, cfg.num_epochs))
 
     def _ppo_loss(self, params, batch: Batch, beta, clip_eps, hp: PPOHParams):
         mean, log_std = self.ac.policy(params, batch.obs)
@@ -427,124 +566,13 @@ class PPOTrainer:
 
     def update(self, runner: RunnerState, hp: PPOHParams) -> tuple[RunnerState, Metrics]:
         """One PPO update: rollout, rewards and GAE, epochs of minibatch steps."""
-        cfg, ac = self.cfg, self.ac
         hp = hp.as_arrays()
         rng, k_rollout, k_learn = jax.random.split(runner.rng, 3)
         env_state, ro, metrics = self._rollout(runner.params, runner.env_state, k_rollout)
-
-        # Decayed values at the env-step count after this rollout (ML-Agents' get_current_step).
-        env_steps = (runner.update_step + 1).astype(jnp.float32) * cfg.samples_per_update
-        if cfg.schedule == "linear":
-            lr = linear_decay(hp.learning_rate, hp.learning_rate_final, env_steps, cfg.total_steps)
-            beta = linear_decay(hp.entropy_coef, hp.entropy_coef_final, env_steps, cfg.total_steps)
-            clip_eps = linear_decay(hp.clip_eps, hp.clip_eps_final, env_steps, cfg.total_steps)
-        else:
-            lr, beta, clip_eps = hp.learning_rate, hp.entropy_coef, hp.clip_eps
-
-        # =========================== REWARDS AND GAE ===========================
-        last_obs = decode_obs(jax.tree_util.tree_map(lambda x: x[-1], ro.obs))
-        last_values = ac.value(runner.params, last_obs)  # [B, S]
-        final = ro.final_values  # None: V(s_{T-1}) stands in for V(s_T) (rl.gae)
-        adv, ret = compute_gae(
-            ro.rewards * hp.extrinsic_strength, ro.values[..., 0], ro.dones, ro.truncations,
-            last_values[:, 0], hp.gamma, hp.gae_lambda,
-            truncation_values=None if final is None else final[..., 0],
-        )  # fmt: skip
-        valid = 1.0 - ro.dones
-        advantages, returns = [adv], [ret]
-        if self.icm is not None:
-            # No curiosity before the ICM has been trained once (ML-Agents' _has_updated_once),
-            # none across an auto-reset.
-            trained = (runner.update_step > 0).astype(jnp.float32)
-            r_int = intrinsic_rewards(
-                self.icm, runner.icm_params, ro.obs, ro.actions, hp.icm_strength
-            )
-            r_int = r_int * valid * trained
-            # ignore_done: every episode end bootstraps the curiosity value like a truncation.
-            adv_i, ret_i = compute_gae(
-                r_int, ro.values[..., 1], ro.dones, jnp.ones_like(ro.dones), last_values[:, 1],
-                hp.icm_gamma, hp.gae_lambda,
-                truncation_values=None if final is None else final[..., 1],
-            )  # fmt: skip
-            advantages.append(adv_i)
-            returns.append(ret_i)
-            metrics["icm/reward_mean"] = self._pmean(jnp.mean(r_int))
-        # ML-Agents' global advantage: the mean over reward signals.
-        advantage = jnp.mean(jnp.stack(advantages), axis=0)
-        if cfg.normalize_advantages:
-            advantage = normalize_advantages(advantage, self.axis_name)
-        returns = jnp.stack(returns, axis=-1)  # [T, B, S]
-
-        n_local = cfg.rollout_length * self.local_envs
-
-        def flat(x):
-            return x.reshape((n_local,) + x.shape[2:])
-
-        data = Batch(
-            # [(T + 1) * B, ...]: sample i's observation, and at i + B the one after its action.
-            obs=jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), ro.obs),
-            next_obs={},  # gathered from obs at i + B
-            actions=flat(ro.actions),
-            log_probs=flat(ro.log_probs),
-            values=flat(ro.values),
-            returns=flat(returns),
-            advantages=flat(advantage),
-            valid=flat(valid),
-        )
-
-        def gather(idx: jax.Array) -> Batch:
-            def take(x, i):
-                return jnp.take(x, i, axis=0)
-
-            return Batch(
-                obs=decode_obs(jax.tree_util.tree_map(lambda x: take(x, idx), data.obs)),
-                next_obs=decode_obs(
-                    jax.tree_util.tree_map(lambda x: take(x, idx + self.local_envs), data.obs)
-                )
-                if self.icm is not None
-                else {},
-                actions=take(data.actions, idx),
-                log_probs=take(data.log_probs, idx),
-                values=take(data.values, idx),
-                returns=take(data.returns, idx),
-                advantages=take(data.advantages, idx),
-                valid=take(data.valid, idx),
-            )
-
-        def minibatch_step(carry, idx):
-            params, opt_state, icm_params, icm_opt_state = carry
-            mb = gather(idx)
-            (_, aux), grads = jax.value_and_grad(self._ppo_loss, has_aux=True)(
-                params, mb, beta, clip_eps, hp
-            )
-            grads = self._pmean(grads)
-            grads, grad_norm = clip_by_global_norm(grads, hp.max_grad_norm)
-            params, opt_state = adam_update(grads, opt_state, params, lr, cfg.adam)
-            aux["losses/grad_norm"] = grad_norm
-            if self.icm is not None:
-                count = self._pmean(jnp.sum(mb.valid))
-                (_, (fwd, inv)), icm_grads = jax.value_and_grad(
-                    functools.partial(icm_loss, self.icm), has_aux=True
-                )(icm_params, mb.obs, mb.next_obs, mb.actions, mb.valid, count)
-                icm_grads = self._pmean(icm_grads)
-                icm_params, icm_opt_state = adam_update(
-                    icm_grads, icm_opt_state, icm_params, hp.icm_learning_rate, cfg.adam
-                )
-                aux["icm/forward_loss"] = fwd
-                aux["icm/inverse_loss"] = inv
-            return (params, opt_state, icm_params, icm_opt_state), aux
-
-        # ================================ EPOCHS ================================
-        def epoch(carry, epoch_key):
-            # Each device shuffles its own shard; the minibatch is the union over devices.
-            key = jax.random.fold_in(epoch_key, self._device_index())
-            perm = jax.random.permutation(key, n_local)
-            idx = perm.reshape(cfg.num_minibatches, self.local_minibatch)
-            # ============================= MINIBATCHES =============================
-            return jax.lax.scan(minibatch_step, carry, idx)
-
-        carry = (runner.params, runner.opt_state, runner.icm_params, runner.icm_opt_state)
-        carry, aux = jax.lax.scan(epoch, carry, jax.random.split(k_learn, cfg.num_epochs))
+        env_steps, lr, beta, clip_eps = self._schedules(runner.update_step, hp)
+        advantage, returns = self._advantages(runner, ro, hp, metrics)
+        data = self._batch(ro, advantage, returns)
+        carry, aux = self._learn(runner, data, k_learn, lr, beta, clip_eps, hp)
         params, opt_state, icm_params, icm_opt_state = carry
 
         metrics.update({k: self._pmean(jnp.mean(v)) for k, v in aux.items()})

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from typing import Any
 
 import flax.linen as nn
@@ -46,9 +45,17 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 from flax import struct
 
-from octovox_jax.rl.networks import NetworkBody, NetworkConfig, _dense, example_obs
-from octovox_jax.rl.optim import AdamConfig, AdamState, adam_init, adam_update, linear_decay
-from octovox_jax.rl.ppo import SCHEDULES
+from octovox_jax.rl import acting
+from octovox_jax.rl.acting import squashed_sample
+from octovox_jax.rl.networks import NetworkBody, NetworkConfig, dense, example_obs
+from octovox_jax.rl.optim import (
+    SCHEDULES,
+    AdamConfig,
+    AdamState,
+    adam_init,
+    adam_update,
+    linear_decay,
+)
 from octovox_jax.rl.storage import IMAGE_DTYPES, as_obs_dict, decode_obs, encode_obs
 
 Metrics = dict[str, jax.Array]
@@ -138,8 +145,8 @@ class SACActor(nn.Module):
     @nn.compact
     def __call__(self, obs) -> tuple[jax.Array, jax.Array]:
         h = NetworkBody(self.cfg)(obs)
-        mean = _dense(self.action_size, 0.2, name="mu")(h)
-        log_std = _dense(self.action_size, 0.2, name="log_sigma")(h)
+        mean = dense(self.action_size, 0.2, name="mu")(h)
+        log_std = dense(self.action_size, 0.2, name="log_sigma")(h)
         return mean, log_std
 
 
@@ -163,24 +170,6 @@ class VNetwork(nn.Module):
     def __call__(self, obs) -> jax.Array:
         h = NetworkBody(self.cfg)(obs)
         return nn.Dense(1, kernel_init=nn.initializers.glorot_uniform(), name="v")(h)[:, 0]
-
-
-def squashed_sample(
-    mean: jax.Array, log_std: jax.Array, noise: jax.Array, eps: float
-) -> tuple[jax.Array, jax.Array]:
-    """``a = tanh(mean + std noise)`` and its log-density summed over dimensions.
-
-    Args:
-        mean, log_std, noise: f32[N, A].
-        eps: the tanh correction's epsilon.
-
-    Returns:
-        ``(a f32[N, A], log_prob f32[N])``.
-    """
-    u = mean + jnp.exp(log_std) * noise
-    a = jnp.tanh(u)
-    log_n = -0.5 * jnp.square(noise) - log_std - 0.5 * math.log(2.0 * math.pi)
-    return a, jnp.sum(log_n - jnp.log(1.0 - jnp.square(a) + eps), axis=-1)
 
 
 @struct.dataclass
@@ -277,35 +266,40 @@ class SACTrainer:
     # One update cycle
     # ------------------------------------------------------------------------------------------
 
-    def _collect(self, params, env_state, buffer, key) -> tuple[State, ReplayBuffer, Metrics]:
+    @property
+    def policy(self) -> acting.SquashedGaussianPolicy:
+        """The acting policy (its parameters are ``params["actor"]``)."""
         cfg = self.cfg
+        return acting.SquashedGaussianPolicy(
+            self.actor, cfg.log_std_min, cfg.log_std_max, cfg.tanh_eps
+        )
 
-        def env_step(carry, step_key):
-            state, buf = carry
-            stored = encode_obs(as_obs_dict(state.obs), cfg.image_dtype)
-            mean, log_std = self.actor.apply({"params": params["actor"]}, decode_obs(stored))
-            log_std = jnp.clip(log_std, cfg.log_std_min, cfg.log_std_max)
-            noise = jax.random.normal(step_key, mean.shape, jnp.float32)
-            action, _ = squashed_sample(mean, log_std, noise, cfg.tanh_eps)
-            nxt = self.env.step(state, action)
+    def _collect(self, params, env_state, buffer, key) -> tuple[State, ReplayBuffer, Metrics]:
+        cfg, policy = self.cfg, self.policy
+
+        def act(obs, step_key):
+            stored = encode_obs(as_obs_dict(obs), cfg.image_dtype)
+            noise = jax.random.normal(step_key, (cfg.num_envs, self.action_size), jnp.float32)
+            action, _ = policy.sample(params["actor"], decode_obs(stored), noise)
+            return action, stored
+
+        def observe(buf: ReplayBuffer, tr: acting.Transition):
+            nxt = tr.next_state
             i = buf.head
             buf = buf.replace(
-                obs=jax.tree_util.tree_map(lambda b, x: b.at[i].set(x), buf.obs, stored),
-                actions=buf.actions.at[i].set(action),
+                obs=jax.tree_util.tree_map(lambda b, x: b.at[i].set(x), buf.obs, tr.extras),
+                actions=buf.actions.at[i].set(tr.action),
                 rewards=buf.rewards.at[i].set(nxt.reward),
                 dones=buf.dones.at[i].set(nxt.done),
-                truncations=buf.truncations.at[i].set(nxt.info["truncation"]),
+                truncations=buf.truncations.at[i].set(acting.auto_reset_info(nxt).truncation),
                 head=(i + 1) % cfg.capacity,
                 size=jnp.minimum(buf.size + 1, cfg.capacity),
             )
-            done = nxt.done
-            ep = {k: jnp.sum(v * done) for k, v in nxt.info["episode_metrics"].items()}
-            step_metrics = {k: jnp.mean(v) for k, v in nxt.metrics.items()}
-            return (nxt, buf), (ep, jnp.sum(done), step_metrics, nxt.reward)
+            return buf, (acting.step_stats(nxt), nxt.reward)
 
         # ================================ ROLLOUT ================================
-        (env_state, buffer), (ep_sums, ep_count, step_metrics, rewards) = jax.lax.scan(
-            env_step, (env_state, buffer), jax.random.split(key, cfg.rollout_length)
+        env_state, buffer, (stats, rewards) = acting.unroll(
+            self.env, env_state, act, key, cfg.rollout_length, observe, buffer
         )
         # The newest observation goes into the head slot so the last transition has its next
         # observation; the slot's own transition is written (and becomes sampleable) next cycle.
@@ -313,13 +307,7 @@ class SACTrainer:
         buffer = buffer.replace(
             obs=jax.tree_util.tree_map(lambda b, x: b.at[buffer.head].set(x), buffer.obs, stored)
         )
-        count = jnp.sum(ep_count)
-        metrics = {f"episode/{k}": jnp.sum(v) / jnp.maximum(count, 1.0) for k, v in
-                   ep_sums.items()}  # fmt: skip
-        metrics["episode/count"] = count
-        metrics.update({f"env/{k}": jnp.mean(v) for k, v in step_metrics.items()})
-        metrics["env/reward_mean"] = jnp.mean(rewards)
-        return env_state, buffer, metrics
+        return env_state, buffer, acting.rollout_metrics(stats, rewards)
 
     def _sample(self, buffer: ReplayBuffer, key: jax.Array):
         """A minibatch of transitions: slot t and env b uniform over the filled slots that
@@ -357,8 +345,7 @@ class SACTrainer:
         actor, critic, log_alpha = trained
         obs, actions, rewards, dones, truncs, next_obs = batch
         alpha = sg(jnp.exp(log_alpha))
-        mean, log_std = self.actor.apply({"params": actor}, obs)
-        log_std = jnp.clip(log_std, cfg.log_std_min, cfg.log_std_max)
+        mean, log_std = self.policy.distribution(actor, obs)
         noise = jax.random.normal(key, mean.shape, jnp.float32)
         pi_action, log_pi = squashed_sample(mean, log_std, noise, cfg.tanh_eps)
 
@@ -484,5 +471,4 @@ class SACTrainer:
 
     def policy_action(self, params: dict, obs) -> jax.Array:
         """The deterministic env action ``tanh(mean)`` of a batch of observations (evaluation)."""
-        mean, _ = self.actor.apply({"params": params["actor"]}, as_obs_dict(obs))
-        return jnp.tanh(mean)
+        return self.policy.act(params["actor"], as_obs_dict(obs), None, deterministic=True)

@@ -162,11 +162,23 @@ def test_chunked_reset_equals_one_batched_reset():
     keys = jax.random.split(jax.random.PRNGKey(3), 12)
     reset = jax.jit(env.reset)
     one = reset(keys)
-    for chunk in (4, 12, 5):  # 5 does not divide 12: one batched call
-        parts = workloads.batched_reset(reset, keys, chunk)
+    sizes = []  # the batch size of every reset call
+
+    def counted(k):
+        sizes.append(k.shape[0])
+        return reset(k)
+
+    for chunk in (4, 6, 3):  # each divides 12: 3, 2 and 4 calls of `chunk` envs
+        sizes.clear()
+        parts = workloads.batched_reset(counted, keys, chunk)
+        assert sizes == [chunk] * (12 // chunk)
         for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(parts),
                         strict=True):  # fmt: skip
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for chunk in (12, 5, 16):  # the whole batch, no divisor, more than the batch: one call
+        sizes.clear()
+        workloads.batched_reset(counted, keys, chunk)
+        assert sizes == [12]
 
 
 @pytest.fixture(scope="module")

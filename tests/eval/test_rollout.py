@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 import octovox_jax
-from octovox_jax.env.controller import ScriptedController
 from octovox_jax.eval import darpa, report
 from octovox_jax.eval import metrics as M
-from octovox_jax.eval.rollout import RolloutConfig, run_rollout, scripted_policy
+from octovox_jax.eval.baselines import ScriptedController, scripted_policy
+from octovox_jax.eval.rollout import RolloutConfig, run_rollout
 from octovox_jax.maps.octree import UNKNOWN, VISITED
 
 E = 3

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from octovox_jax.rl import cli
+from octovox_jax.rl.acting import squashed_sample
 from octovox_jax.rl.checkpoint import list_checkpoints
 from octovox_jax.rl.networks import NetworkConfig
-from octovox_jax.rl.sac import SACConfig, SACHParams, SACTrainer, squashed_sample
+from octovox_jax.rl.sac import SACConfig, SACHParams, SACTrainer
 from octovox_jax.rl.storage import encode_obs
 from octovox_jax.rl.testing import PointMassEnv
 

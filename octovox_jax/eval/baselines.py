@@ -1,9 +1,12 @@
-"""A scripted reference controller: fly to the next unscanned object and circle it facing it.
+"""The evaluation baselines: uniform random actions and a scripted reference controller.
 
-A sanity baseline with privileged information (the object centres, voxels and the bank's occupancy
-grid): it proves the drone, the sensors, the scanner and the rewards fit together, and it is the
-scripted baseline of ``eval.py``. It is a pure function of the env's state, so it runs batched
-under ``jit`` like a policy.
+``random_policy`` is the thesis' random agent (actions uniform in [-1, 1]). ``scripted_policy``
+runs ``ScriptedController``: fly to the next unscanned object and circle it facing it.
+
+The controller is a sanity baseline with privileged information (the object centres, voxels and
+the bank's occupancy grid): it proves the drone, the sensors, the scanner and the rewards fit
+together, and it is the scripted baseline of ``eval.py``. It is a pure function of the env's
+state, so it runs batched under ``jit`` like a policy.
 
 Travel: it climbs vertically to a cruise height above every obstacle of the layout, flies level
 to the object and descends next to it. Near its object the drone keeps a horizontal standoff from
@@ -32,7 +35,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from octovox_jax.env.env import OctovoxEnv, OctovoxState
+from octovox_jax.eval.rollout import Policy
 from octovox_jax.physics.drone import world_to_body
+from octovox_jax.rl.acting import UniformPolicy
 from octovox_jax.scenes.bank import BOUNDARY, OBSTACLE, VOC_CLASSES
 
 
@@ -276,3 +281,30 @@ class ScriptedController:
 
 def _wrap(a: jax.Array) -> jax.Array:
     return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+# ----------------------------------------------------------------------------------------------
+# The baselines as evaluation policies
+# ----------------------------------------------------------------------------------------------
+
+
+def random_policy(action_size: int = 4) -> Policy:
+    """Uniform actions in [-1, 1] (the thesis' random agent)."""
+    uniform = UniformPolicy(action_size)
+
+    def act(obs: dict, core: OctovoxState, key: jax.Array) -> jax.Array:
+        del core
+        return uniform.act(None, obs, key)
+
+    return act
+
+
+def scripted_policy(env: OctovoxEnv) -> Policy:
+    """The scripted controller (privileged: it reads the object centres), vmapped."""
+    ctrl = jax.vmap(ScriptedController(env))
+
+    def act(obs: dict, core: OctovoxState, key: jax.Array) -> jax.Array:
+        del obs, key
+        return ctrl(core)
+
+    return act

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import octovox_jax as ov
-from octovox_jax.env.controller import ScriptedController
+from octovox_jax.eval.baselines import ScriptedController
 from octovox_jax.physics.collision import capsule_hits
 from octovox_jax.scenes.bank import BOUNDARY
 
