@@ -36,6 +36,7 @@ import time
 
 import jax
 import numpy as np
+from suite import workloads
 
 from octovox_jax.rl.icm import ICMConfig
 from octovox_jax.rl.networks import NetworkConfig
@@ -51,29 +52,15 @@ def peak_rss_gb() -> float:
 
 
 def env_only_steps_per_s(env, num_envs: int, steps: int, repeats: int) -> dict:
-    """Steps per second of the bare batched env under uniform random actions (no policy)."""
-
-    @jax.jit
-    def run(state, key):
-        def step(s, k):
-            a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
-            return env.step(s, a), None
-
-        return jax.lax.scan(step, state, jax.random.split(key, steps))[0]
-
-    state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(1), num_envs))
-    t0 = time.perf_counter()
-    compiled = run.lower(state, jax.random.PRNGKey(2)).compile()
-    t_compile = time.perf_counter() - t0
-    wall = []
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        state = jax.block_until_ready(compiled(state, jax.random.PRNGKey(3 + i)))
-        wall.append(time.perf_counter() - t0)
+    """Steps per second of the bare batched env under uniform random actions (no policy): the
+    suite's ``workloads.env_steps`` at up to ``steps`` decisions per timed call."""
+    budget = workloads.Budget(repeats=repeats, max_units=steps)
+    row = workloads.env_steps(env, num_envs, budget)
     return {
-        "env_only_compile_s": round(t_compile, 2),
-        "env_only_wall_s": [round(w, 3) for w in wall],
-        "env_only_steps_per_s": round(steps * num_envs / float(np.median(wall)), 1),
+        "env_only_compile_s": round(row["compile_s"], 2),
+        "env_only_wall_s": [round(w, 3) for w in row["wall_s"]],
+        "env_only_steps_per_s": round(row["rate_median"], 1),
+        "env_only_steps_per_call": row["steps_per_call"],
     }
 
 

@@ -45,6 +45,8 @@ import octovox_jax._mjx_import  # noqa: F401  (before Brax: drops MJX's notice t
 # isort: split
 from brax.envs.base import Env
 
+from octovox_jax.rl import acting
+
 _BENCH_DIR = str(Path(__file__).resolve().parents[1])
 if _BENCH_DIR not in sys.path:  # the other engineers' bench_*.py scripts live beside the suite
     sys.path.insert(0, _BENCH_DIR)
@@ -101,16 +103,15 @@ def batched_reset(reset: Callable, keys: jax.Array, chunk: int) -> Any:
 
 
 def _rollout_program(env: Env) -> Callable:
-    """``run(state, key, steps) -> (state, key)``: ``steps`` (traced) random-action env steps."""
+    """``run(state, key, steps) -> (state, key)``: ``steps`` (traced) env steps under uniform
+    random actions, each one ``rl.acting.actor_step`` as the trainers and the evaluation take."""
+    uniform = acting.policy_fn(acting.UniformPolicy(env.action_size), None)
 
     def run(state, key, steps):
-        num_envs = state.reward.shape[0]
-
         def body(_, carry):
             s, k = carry
             k, k_act = jax.random.split(k)
-            action = jax.random.uniform(k_act, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
-            return env.step(s, action), k
+            return acting.actor_step(env, s, uniform, k_act)[0], k
 
         return jax.lax.fori_loop(0, steps, body, (state, key))
 
