@@ -33,7 +33,7 @@ import numpy as np
 from scipy import ndimage
 
 import octovox_jax as ov
-from octovox_jax.env.controller import ScriptedController
+from octovox_jax.eval.baselines import ScriptedController
 from octovox_jax.scenes.bank import OBSTACLE
 from octovox_jax.scenes.descriptor import load_scene
 from octovox_jax.sensors import visibility as vis

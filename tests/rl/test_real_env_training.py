@@ -5,7 +5,7 @@ shows the in-depth episode metrics.
 The proposed method (``explorer-entropy-8``: grid with voxel vision, octree, linger, pigeon,
 S_LIN, Pathak ICM) on ``island-small`` with 4 layouts, 6-decision episodes (every update finishes
 episodes), 4 envs and a 16-unit network, all through the command line's own flags. The three runs
-share one process, so they share the compiled programs (``rl.cli`` caches env and trainer).
+share one process, so they share the compiled programs (``app.train`` caches env and trainer).
 """
 
 from __future__ import annotations
