@@ -1,4 +1,4 @@
-"""Loading training runs: checkpoints written by rl.checkpoint, config.json as app.train writes it."""
+"""Loading training runs: checkpoints (rl.checkpoint) and config.json as app.train writes it."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 import octovox_jax
+from octovox_jax.app import train as cli
 from octovox_jax.eval import darpa
 from octovox_jax.eval import policy as P
 from octovox_jax.eval.rollout import RolloutConfig, run_rollout
-from octovox_jax.app import train as cli
 from octovox_jax.rl.checkpoint import restore_latest, save_checkpoint
 from octovox_jax.rl.networks import ActorCritic, NetworkConfig, example_obs
 from octovox_jax.rl.optim import adam_init
