@@ -84,7 +84,7 @@ def bench(
     cpu_s = time.process_time() - cpu0
     row = {
         "agent": agent, "scene": scene, "num_envs": b, "steps_per_call": steps,
-        "respawn": respawn, "object_slots": env.info.max_objects,
+        "respawn": respawn, "object_slots": env.scene_info.max_objects,
         "compile_s": round(c, 2), "env_steps_per_s": b * steps / med,
         "spread": [b * steps / r for r in runs],
         # Process CPU seconds of the compile call and the timed calls, all threads: the timed calls

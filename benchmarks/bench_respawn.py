@@ -54,7 +54,7 @@ def main() -> None:
         state = jax.jit(benv.reset)(jax.random.split(jax.random.PRNGKey(0), n))
         t = time.perf_counter()
         state = jax.block_until_ready(roll(state, jax.random.PRNGKey(1)))
-        runs.append({"respawn": r, "K": env.info.max_objects, "roll": roll, "state": state,
+        runs.append({"respawn": r, "K": env.scene_info.max_objects, "roll": roll, "state": state,
                      "compile_s": time.perf_counter() - t, "wall": [], "cpu": []})  # fmt: skip
     for i in range(args.rounds):
         for run in runs:

@@ -198,7 +198,7 @@ def main() -> None:
         extra = {
             "agent": args.agent,
             "scene": args.scene,
-            "num_layouts": base.info.num_layouts,
+            "num_layouts": base.scene_info.num_layouts,
             "bank_build_s": round(t_bank, 2),
         }
         for b in args.num_envs:

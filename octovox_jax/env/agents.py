@@ -184,7 +184,7 @@ class AgentConfig:
         detector_obs: observe the detector's detection count this decision.
         curiosity_obs: observe the rationalized class density e (eq. 3.9).
         entropy_obs: observe the lingering penalty strength S_LIN(e) (eq. 3.8).
-        grid: the observation has the grid-sensor image (False: own vector state only, "blind").
+        grid_obs: the observation has the grid-sensor image (False: own vector state only, "blind").
         voxel_vision: the grid's voxel channel shows unscanned voxels (False: the channel is zero).
         r_vox: reward newly scanned voxels (R_VOX).
         vox_strength: R_VOX strength in (0, 1] (the ``++025`` ... ``++100`` of the name).
@@ -221,7 +221,7 @@ class AgentConfig:
     detector_obs: bool = False
     curiosity_obs: bool = False
     entropy_obs: bool = False
-    grid: bool = True
+    grid_obs: bool = True
     voxel_vision: bool = False
     # Rewards.
     r_vox: bool = False
@@ -259,7 +259,7 @@ class AgentConfig:
                 raise ValueError(f"AgentConfig.{field}={value!r}; valid: {valid}")
         if not 0.0 < self.vox_strength <= 1.0:
             raise ValueError(f"AgentConfig.vox_strength={self.vox_strength} must be in (0, 1]")
-        if (self.voxel_vision or self.grid_variant != "panoramic") and not self.grid:
+        if (self.voxel_vision or self.grid_variant != "panoramic") and not self.grid_obs:
             raise ValueError(f"agent {self.name!r}: voxel vision and camera variants need the grid")
 
     @property
@@ -331,13 +331,13 @@ _EXPLORER = {
 }
 
 BASES: dict[str, dict[str, Any]] = {
-    "random": {"policy": "random", "grid": False},
+    "random": {"policy": "random", "grid_obs": False},
     **{f"octree-{n}": {**_OCTREE_AWARE, "r_oct": True, "leaf_size": n} for n in LEAF_SIZES},
-    "blind-octree-explorer": {"grid": False, "r_oct": True},
+    "blind-octree-explorer": {"grid_obs": False, "r_oct": True},
     **{f"pathak-{n}": {"r_oct": True, "icm": True, "leaf_size": n} for n in LEAF_SIZES},
     "voxel": {**_VOXEL_AGENT, "vox_normalized": True},
     **{f"voxel++{s:03d}": {**_VOXEL_AGENT, "vox_strength": s / 100} for s in (25, 50, 75, 100)},
-    "blind-agent-voxel": {"grid": False, "r_vox": True},
+    "blind-agent-voxel": {"grid_obs": False, "r_vox": True},
     "shortest-path": {
         "oracle_obs": True,
         "r_vox": True,
@@ -391,7 +391,7 @@ MODIFIERS: dict[str, Modifier] = {
 
 # Name prefixes (written "prefix." before the base), in canonical order.
 PREFIXES: dict[str, Modifier] = {
-    "ev_smallcam.": Modifier((("grid_variant", "smallcam"),), (("grid", True),)),
+    "ev_smallcam.": Modifier((("grid_variant", "smallcam"),), (("grid_obs", True),)),
     "ev_bigscanner.": Modifier((("scanner_variant", "bigscanner"),)),
 }
 
@@ -565,7 +565,7 @@ def agent_table() -> str:
     for base in BASES:
         c = parse_agent(base)
         obs = (
-            c.grid, c.voxel_vision, c.octree_obs, c.linger_obs, c.pigeon_obs, c.oracle_obs,
+            c.grid_obs, c.voxel_vision, c.octree_obs, c.linger_obs, c.pigeon_obs, c.oracle_obs,
             c.detector_obs, c.curiosity_obs, c.entropy_obs,
         )  # fmt: skip
         obs_rows.append(f"{base:<29}{c.policy:<9}" + "".join(f"{mark(o):<5}" for o in obs))

@@ -1,9 +1,9 @@
-"""Environment configuration: static shape-setting config and traced reward parameters.
+"""Environment configuration: static shape-setting config and traced parameters.
 
 Two reward profiles ship: ``thesis`` (the default, the thesis text's constants) and
-``unity`` (the constants of the thesis' Unity code). ``RewardParams`` is a pytree, so reward scales
-can be vmapped or randomized without recompiling; ``EnvConfig`` is frozen and hashable because it
-sets array shapes.
+``unity`` (the constants of the thesis' Unity code). ``RewardParams`` and ``EnvParams`` (reward,
+drone dynamics and noise constants together) are pytrees, so they can be vmapped or randomized
+without recompiling; ``EnvConfig`` is frozen and hashable because it sets array shapes.
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ import dataclasses
 
 import jax.numpy as jnp
 from flax import struct
+
+from octovox_jax.physics.config import DroneParams
 
 REWARD_PROFILES = ("thesis", "unity")
 # Physics steps per decision in the thesis' Unity build (DecisionRequester DecisionPeriod 5,
@@ -107,6 +109,23 @@ def reward_params(profile: str = "thesis") -> RewardParams:
     )
 
 
+@struct.dataclass
+class EnvParams:
+    """Every traced constant of one env: what ``reset`` and ``step`` take as ``params``.
+
+    ``OctovoxEnv.default_params`` holds the values its static config names (reward profile,
+    ``DroneConfig``, ``ScannerConfig.success_prob``, ``DetectorConfig.p_near``,
+    ``EpisodeConfig.target_speed``); other values can be passed, vmapped or randomized without a
+    new compilation. Anything that sets an array shape stays in the static ``EnvConfig``.
+    """
+
+    reward: RewardParams
+    drone: DroneParams
+    scanner_success_prob: jnp.ndarray  # f32[] a visible voxel is scanned with this probability
+    detector_p_near: jnp.ndarray  # f32[] right-label probability of a near, unhidden object
+    target_speed: jnp.ndarray  # f32[] m/s: min-speed penalty's goal, the history's start, an obs
+
+
 @dataclasses.dataclass(frozen=True)
 class EpisodeConfig:
     """Episode structure. One env step = one decision = 5 physics steps = 0.1 s."""
@@ -114,7 +133,7 @@ class EpisodeConfig:
     max_steps: int = 1000  # training episodes: 1000 decisions (100 s); DARPA tests use 8000
     stack: int = 10  # vector observations stacked over the last `stack` decisions
     speed_window: int = 30  # decisions averaged by the min-speed penalty
-    target_speed: float = 2.0  # m/s, the speed the min-speed penalty asks for
+    target_speed: float = 2.0  # m/s, the speed the min-speed penalty asks for (EnvParams' default)
     scanned_fraction_done: float = 1.0  # episode ends when this fraction of all voxels is scanned
     object_scanned_threshold: float = 1.0  # an object counts as scanned at this voxel fraction
 

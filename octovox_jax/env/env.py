@@ -8,11 +8,11 @@ The env's own typed state (``OctovoxState``) rides in Brax's ``State.pipeline_st
 ``State.info`` holds only what wrappers need (``truncation``, ``episode_metrics``).
 
 Order of one decision, and why:
-    1. ``_transition``: physics, scanner (R_VOX), octree rays (R_OCT), linger, collision and
+    1. ``transition``: physics, scanner (R_VOX), octree rays (R_OCT), linger, collision and
        termination, all reward terms. Terms that depend on the detector (curiosity, S_LIN, voxels in
        view, detection count) use the detections of the observation the agent acted on, i.e. the
        previous decision's: the reward never needs a second ray fan.
-    2. ``_observe``: the ray fan at the new pose, the detector and buffer, the stacked vector obs.
+    2. ``observe``: the ray fan at the new pose, the detector and buffer, the stacked vector obs.
 The auto-reset wrapper swaps a fresh episode's state in between 1 and 2 for envs that are done, so a
 reset costs no extra ray fan and always draws a new layout and spawn pose from the scene bank.
 """
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -29,12 +29,14 @@ import numpy as np
 from brax.envs.base import Env, State
 from flax import struct
 
+from octovox_jax.api import TRUNCATION, Transition
 from octovox_jax.env import observations as obs_lib
 from octovox_jax.env.agents import AgentConfig, parse_agent
 from octovox_jax.env.config import (
     F1_THESIS_OBJECTS,
     F1_THESIS_VOLUME,
     REWARD_TERMS,
+    EnvParams,
     EpisodeConfig,
     RewardParams,
     reward_params,
@@ -51,7 +53,7 @@ from octovox_jax.maps.linger import (
     linger_value,
 )
 from octovox_jax.physics.config import DroneConfig, steady_speed
-from octovox_jax.physics.drone import Drone, DroneState
+from octovox_jax.physics.drone import Contact, Drone, DroneState
 from octovox_jax.scenes.bank import SceneBank, build_bank
 from octovox_jax.scenes.descriptor import list_scenes, load_scene, with_respawn
 from octovox_jax.scenes.voxelize import bank_voxel_set, check_voxel_set
@@ -160,7 +162,14 @@ class OctovoxState:
 
 
 class OctovoxEnv(Env):
-    """A thesis agent on a scene (Brax ``Env``: ``reset(rng)``, ``step(state, action)``)."""
+    """A thesis agent on a scene (Brax ``Env``: ``reset(rng)``, ``step(state, action)``).
+
+    Its traced constants are an ``EnvParams`` pytree: ``reset(rng, params)`` and
+    ``step(state, action, params)`` take one (vmap over it for a sweep); without it they use
+    ``default_params``, the values the static config names. The decision is also public in its
+    two parts (``api.AutoResetEnv``: ``initial``, ``transition``, ``observe``), which the
+    auto-reset wrapper calls.
+    """
 
     def __init__(self, config: EnvConfig, bank: SceneBank | None = None):
         self.config = config
@@ -177,7 +186,7 @@ class OctovoxEnv(Env):
             )
         self.bank = bank
         info = bank.info
-        self.info = info
+        self.scene_info = info
         self.accel: RayAccel = build_ray_accel(bank)
         # The bank's boundary walls are its outer ring of cells: the MJX wall planes sit on their
         # inner faces so that "-constrained" agents are pushed back where the walls are drawn.
@@ -185,7 +194,6 @@ class OctovoxEnv(Env):
         if drone_cfg.wall_inset == 0.0:
             drone_cfg = dataclasses.replace(drone_cfg, wall_inset=info.pitch)
         self.drone = Drone(drone_cfg, scene_size=info.size)
-        self.reward_params: RewardParams = reward_params(config.reward_profile)
         d = config.drone
         self.top_speed = steady_speed(d.linear_drag, d.timestep, d.eta1 * d.move_speed)
         self.grid_cfg = config.grid or grid_lib.GridSensorConfig(
@@ -200,7 +208,7 @@ class OctovoxEnv(Env):
         self.linger_cfg = LingerConfig(leaf=float(agent.leaf_size))
         self.octree_dirs = octree_lib.fibonacci_directions(self.octree_cfg.num_rays)
         self.fan_needed = bool(
-            agent.grid or agent.detector_obs or agent.curiosity_obs or agent.entropy_obs
+            agent.grid_obs or agent.detector_obs or agent.curiosity_obs or agent.entropy_obs
             or agent.r_curiosity or agent.r_detection or agent.linger_entropy
             or agent.speed_off_in_fov or config.compute_fan
         )  # fmt: skip
@@ -235,8 +243,15 @@ class OctovoxEnv(Env):
         self.destroy_steps = int(round(info.respawn_destroy_s / drone_cfg.decision_dt))
         self.obs_layout = obs_lib.ObsLayout.for_agent(agent)
         self._obs_size = {"state": (config.episode.stack * self.obs_layout.size,)}
-        if agent.grid:
+        if agent.grid_obs:
             self._obs_size["grid"] = (self.grid_cfg.n_lat, self.grid_cfg.n_lon, 4)
+        self.default_params = EnvParams(
+            reward=reward_params(config.reward_profile),
+            drone=self.drone.params,
+            scanner_success_prob=jnp.asarray(self.scanner_cfg.success_prob, jnp.float32),
+            detector_p_near=jnp.asarray(config.detector.p_near, jnp.float32),
+            target_speed=jnp.asarray(config.episode.target_speed, jnp.float32),
+        )
 
     # ------------------------------------------------------------------------------ Brax API
     @property
@@ -251,13 +266,30 @@ class OctovoxEnv(Env):
     def backend(self) -> str:
         return "mjx"
 
-    def reset(self, rng: jax.Array) -> State:
-        """A new episode: a random layout of the bank and its spawn pose."""
-        core = self._initial(rng)
-        return self._observe(core, jnp.zeros(()), jnp.zeros(()), jnp.zeros(()), {})
+    @property
+    def reward_params(self) -> RewardParams:
+        """The default reward constants (``default_params.reward``)."""
+        return self.default_params.reward
 
-    def step(self, state: State, action: jax.Array) -> State:
+    def reset(self, rng: jax.Array, params: EnvParams | None = None) -> State:
+        """A new episode: a random layout of the bank and its spawn pose.
+
+        Args:
+            rng: PRNG key.
+            params: traced constants (None: ``default_params``).
+        """
+        params = self.default_params if params is None else params
+        core = self.initial(rng, params)
+        zero = jnp.zeros(())
+        return self.observe(Transition(core, zero, zero, zero, {}), params)
+
+    def step(self, state: State, action: jax.Array, params: EnvParams | None = None) -> State:
         """One decision (no auto-reset: see ``wrappers.AutoResetWrapper``).
+
+        Args:
+            state: the previous ``reset`` or ``step`` output.
+            action: f32[4] (forward, lateral, vertical, yaw) in [-1, 1].
+            params: traced constants (None: ``default_params``).
 
         Raises:
             ValueError: at trace time, for an action that is not one env's f32[4].
@@ -269,14 +301,20 @@ class OctovoxEnv(Env):
                 f"action must have shape ({self.action_size},) (forward, lateral, vertical, yaw "
                 f"in [-1, 1]), got {shape}{batch}"
             )
-        core, reward, done, trunc, metrics = self._transition(state.pipeline_state, action)
-        return self._observe(core, reward, done, trunc, metrics, state.info)
+        params = self.default_params if params is None else params
+        step = self.transition(state.pipeline_state, action, params)
+        return self.observe(step, params, state.info)
 
-    # ------------------------------------------------------------------------------ internals
-    def _initial(self, rng: jax.Array) -> OctovoxState:
-        """Fresh episode state without its observation (no ray fan)."""
+    # ------------------------------------------------------------------------------ decision
+    def initial(self, rng: jax.Array, params: EnvParams) -> OctovoxState:
+        """Fresh episode state without its observation (no ray fan).
+
+        Args:
+            rng: PRNG key; the state keeps a key split from it.
+            params: traced constants.
+        """
         k_layout, k_yaw, k_next = jax.random.split(rng, 3)
-        info, bank = self.info, self.bank
+        info, bank = self.scene_info, self.bank
         layout = jax.random.randint(k_layout, (), 0, info.num_layouts)
         spawn = bank.spawn_pos[layout]
         del k_yaw  # the spawn yaw is part of the layout (randomized per layout by the bank)
@@ -301,7 +339,7 @@ class OctovoxEnv(Env):
             buffer=ent_lib.buffer_init(self.config.entropy),
             detections=jnp.zeros((), jnp.int32),
             voxels_in_view=jnp.zeros((), bool),
-            speed_hist=jnp.full((ep.speed_window,), ep.target_speed, jnp.float32),
+            speed_hist=jnp.full((ep.speed_window,), params.target_speed, jnp.float32),
             stack=jnp.zeros((ep.stack, self.obs_layout.size), jnp.float32),
             goal_times=jnp.full((k,), -1.0, jnp.float32),
             wall_contact=jnp.zeros((), bool),
@@ -354,10 +392,10 @@ class OctovoxEnv(Env):
         Returns:
             bool[K] the new active mask.
         """
-        k_slots = self.info.max_objects
+        k_slots = self.scene_info.max_objects
         xy = self.bank.obj_pos[layout, :, :2]  # f32[K, 2]
         present = self.bank.obj_class[layout] >= 0
-        min_d2 = self.info.respawn_min_distance**2
+        min_d2 = self.scene_info.respawn_min_distance**2
         slots = jnp.arange(k_slots)
 
         def one(act, j):
@@ -372,17 +410,13 @@ class OctovoxEnv(Env):
         expired = done_objects & (steps.astype(jnp.float32) - goal_times >= self.destroy_steps)
         return active & ~expired
 
-    def _angles(self, core: OctovoxState):
+    def _target_angles(self, core: OctovoxState) -> TargetAngles:
         """Signed horizontal walk and look angles to the nearest unscanned object.
 
         As Unity's ShortestPathAgentTrain: the direction to the target is projected on the
         horizontal plane; the look angle is the signed angle from the heading to it, the walk angle
         from the horizontal velocity (the heading while hovering), positive counter-clockwise
         (target to the left), in (-pi, pi].
-
-        Returns:
-            (walk f32[] rad, look f32[] rad, distance f32[] m, horizontal speed along the direction
-            to the target f32[] m/s, has-target bool[], delta f32[3] target - position).
         """
         target, has = self._target(core)
         delta = target - core.drone.pos
@@ -397,31 +431,68 @@ class OctovoxEnv(Env):
         def signed(u):  # angle from u to the target direction, counter-clockwise positive
             return jnp.arctan2(u[0] * d2[1] - u[1] * d2[0], jnp.dot(u, d2))
 
-        return signed(walk_dir), signed(heading), dist, jnp.dot(vel, d2_unit), has, delta
+        return TargetAngles(
+            walk=signed(walk_dir), look=signed(heading), dist=dist,
+            speed_to_target=jnp.dot(vel, d2_unit), has_target=has, delta=delta,
+        )  # fmt: skip
 
-    def _transition(self, core: OctovoxState, action: jax.Array):
-        """Physics, scanner, octree, linger, rewards and termination of one decision."""
-        cfg, info, bank = self.config, self.info, self.bank
-        agent = cfg.agent
+    def transition(self, core: OctovoxState, action: jax.Array, params: EnvParams) -> Transition:
+        """One decision without its observation: physics, scanner, maps, collisions, rewards and
+        termination (in that order; the phases are the methods below).
+
+        Args:
+            core: the state the agent acted on.
+            action: f32[4] in [-1, 1]; NaN and infinities are mapped into it and counted in the
+                ``invalid_actions`` metric.
+            params: traced constants.
+
+        Returns:
+            The ``Transition``: the new core state, reward, done and truncation (f32[] each) and
+            the per-step metrics (``reward/<term>`` and the episode metrics so far).
+        """
         raw = jnp.asarray(action, jnp.float32)
         invalid = ~jnp.all(jnp.isfinite(raw)) | jnp.any(jnp.abs(jnp.nan_to_num(raw)) > 1.0)
         action = jnp.clip(jnp.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
         key, k_phys, k_scan = jax.random.split(core.key, 3)
         with jax.named_scope("physics"):
             drone, contact = self.drone.step(
-                core.drone, action, bank, core.layout, k_phys, active=core.active
-            )
-        pos, yaw = drone.pos, drone.yaw
+                core.drone, action, self.bank, core.layout, k_phys, params=params.drone,
+                active=core.active,
+            )  # fmt: skip
+        scan = self._scan_phase(core, drone, k_scan, params)
+        maps = self._maps_phase(core, drone.pos, scan.active)
+        hits = self._collision_phase(core, contact)
+        paid = self._reward_phase(core, drone, action, scan, maps, hits, params)
+        steps, done, trunc = self._termination_phase(core, scan, hits)
+        sums = self._accumulate(core, paid, maps, hits, invalid)
+        core = core.replace(
+            drone=drone, steps=steps, active=scan.active, scanned=scan.scanned,
+            done_objects=scan.done_objects, octree=maps.octree, linger=maps.linger,
+            speed_hist=paid.speed_hist, goal_times=scan.goal_times, wall_contact=hits.wall,
+            sums=sums, key=key,
+        )  # fmt: skip
+        metrics = {f"reward/{t}": v for t, v in paid.terms.items()}
+        with jax.named_scope("metrics"):
+            metrics.update(self.episode_metrics(core))
+        return Transition(
+            core=core, reward=paid.reward, done=done.astype(jnp.float32),
+            truncation=trunc.astype(jnp.float32), metrics=metrics,
+        )  # fmt: skip
 
-        # Scanner: per-object newly scanned voxels (only active objects can be scanned).
+    def _scan_phase(
+        self, core: OctovoxState, drone: DroneState, key: jax.Array, params: EnvParams
+    ) -> _Scanning:
+        """The scanner at the new pose and the objects it completes (only active objects can be
+        scanned); the sequential reveal and respawn update the active slots."""
+        info, bank = self.scene_info, self.bank
         with jax.named_scope("scanner"):
             scanned, newly = scan_lib.scan(
-                bank, self.accel, core.layout, pos, yaw, core.scanned, core.active, k_scan,
-                self.scanner_cfg,
+                bank, self.accel, core.layout, drone.pos, drone.yaw, core.scanned, core.active,
+                key, self.scanner_cfg, success_prob=params.scanner_success_prob,
             )  # fmt: skip
         n_scanned = jnp.sum(scanned, axis=-1) - self.pre_scanned[core.layout]  # i32[K]
         counts = self.vox_count[core.layout]
-        thresh = cfg.episode.object_scanned_threshold
+        thresh = self.config.episode.object_scanned_threshold
         complete = (n_scanned >= jnp.ceil(thresh * counts)) & (counts > 0)
         present = bank.obj_class[core.layout] >= 0
         done_objects = core.done_objects | complete
@@ -436,12 +507,17 @@ class OctovoxEnv(Env):
         elif self.respawn_on:
             active = self._respawn(core.layout, active, done_objects, newly_done, goal_times,
                                    core.steps + 1)  # fmt: skip
+        return _Scanning(
+            scanned=scanned, newly=newly, n_scanned=n_scanned, counts=counts, present=present,
+            done_objects=done_objects, goal_times=goal_times, active=active,
+        )  # fmt: skip
 
-        # Coverage octree: 26 Fibonacci rays from the drone.
+    def _maps_phase(self, core: OctovoxState, pos: jax.Array, active: jax.Array) -> _Maps:
+        """The coverage octree (26 Fibonacci rays from the drone) and the linger counter."""
         with jax.named_scope("octree"):
             hit = cast_rays(
-                bank, self.accel, core.layout, pos, self.octree_dirs, self.octree_cfg.look_radius,
-                active, cfg.ray,
+                self.bank, self.accel, core.layout, pos, self.octree_dirs,
+                self.octree_cfg.look_radius, active, self.config.ray,
             )  # fmt: skip
             octree, new_leaves = octree_lib.octree_update(
                 core.octree, pos, self.octree_dirs, hit.dist, hit.code > 0,
@@ -449,10 +525,14 @@ class OctovoxEnv(Env):
             )  # fmt: skip
         linger = linger_update(core.linger, pos, self.linger_cfg)
         t_n = linger_value(linger, self.linger_cfg)
+        return _Maps(octree=octree, new_leaves=new_leaves, linger=linger, linger_t=t_n)
 
-        # Collisions: boundary walls end the episode unless the agent is "-constrained".
+    def _collision_phase(self, core: OctovoxState, contact: Contact) -> _Collisions:
+        """Which contacts are penalized and which end the episode: boundary walls end it unless
+        the agent is "-constrained"."""
+        agent = self.config.agent
         solid = contact.hit_obstacle | (contact.hit_object >= 0)
-        if cfg.ground_is_collision:
+        if self.config.ground_is_collision:
             solid = solid | contact.hit_ground
         wall = contact.hit_boundary | contact.outside
         ends_episode = solid | (wall & (not agent.constrained))
@@ -461,59 +541,89 @@ class OctovoxEnv(Env):
             collided = solid | (wall & ~core.wall_contact)
         else:
             collided = solid | wall
+        return _Collisions(collided=collided, ends_episode=ends_episode, wall=wall)
 
+    def _reward_phase(
+        self,
+        core: OctovoxState,
+        drone: DroneState,
+        action: jax.Array,
+        scan: _Scanning,
+        maps: _Maps,
+        hits: _Collisions,
+        params: EnvParams,
+    ) -> _Rewards:
+        """Every reward term of the decision. The target of the oracle terms is chosen from the
+        slots as they were when the agent acted; the detector terms use the detections of the
+        observation it acted on."""
+        agent = self.config.agent
         speed = jnp.linalg.norm(drone.lin_vel)
         speed_hist = jnp.roll(core.speed_hist, -1).at[-1].set(speed)
-        walk, look, target_dist, to_target, has_target, _ = self._angles(core.replace(drone=drone))
+        angles = self._target_angles(core.replace(drone=drone))
         e = ent_lib.class_density(core.buffer)
         s_lin = ent_lib.s_lin(e) if agent.linger_entropy else jnp.ones(())
         x = RewardInputs(
-            new_voxels=jnp.sum(newly), new_leaves=new_leaves,
+            new_voxels=jnp.sum(scan.newly), new_leaves=maps.new_leaves,
             look_radius=jnp.asarray(self.octree_cfg.look_radius, jnp.float32),
-            collided=collided, linger_t=t_n, s_lin=s_lin, class_density=e,
+            collided=hits.collided, linger_t=maps.linger_t, s_lin=s_lin, class_density=e,
             forward_input=action[0], speed_mean=jnp.mean(speed_hist),
-            target_speed=jnp.asarray(cfg.episode.target_speed, jnp.float32),
-            voxels_in_view=core.voxels_in_view, walk_angle=walk, look_angle=look,
-            target_dist=target_dist, speed_to_target=to_target, has_target=has_target,
-            detections=core.detections,
+            target_speed=params.target_speed,
+            voxels_in_view=core.voxels_in_view, walk_angle=angles.walk, look_angle=angles.look,
+            target_dist=angles.dist, speed_to_target=angles.speed_to_target,
+            has_target=angles.has_target, detections=core.detections,
         )  # fmt: skip
-        terms = reward_terms(x, self.reward_params, agent)
+        terms = reward_terms(x, params.reward, agent)
         reward = sum(terms.values())
+        return _Rewards(speed_hist=speed_hist, angles=angles, class_density=e, s_lin=s_lin,
+                        terms=terms, reward=reward)  # fmt: skip
 
+    def _termination_phase(
+        self, core: OctovoxState, scan: _Scanning, hits: _Collisions
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """The episode ends on a collision that ends it, when every object (or the configured
+        fraction of all voxels) is scanned, or at the step limit (a truncation).
+
+        Returns:
+            (steps i32[] decisions taken, done bool[], truncated bool[]).
+        """
+        ep = self.config.episode
         steps = core.steps + 1
-        all_done = jnp.all(done_objects | ~present) & jnp.any(present)
-        total = jnp.sum(counts)
-        frac = jnp.sum(n_scanned) / jnp.maximum(total, 1)
-        all_scanned = all_done | ((frac >= cfg.episode.scanned_fraction_done) & (total > 0))
-        terminal = ends_episode | all_scanned
-        trunc = (steps >= cfg.episode.max_steps) & ~terminal
+        all_done = jnp.all(scan.done_objects | ~scan.present) & jnp.any(scan.present)
+        total = jnp.sum(scan.counts)
+        frac = jnp.sum(scan.n_scanned) / jnp.maximum(total, 1)
+        all_scanned = all_done | ((frac >= ep.scanned_fraction_done) & (total > 0))
+        terminal = hits.ends_episode | all_scanned
+        trunc = (steps >= ep.max_steps) & ~terminal
         done = terminal | trunc
+        return steps, done, trunc
 
+    def _accumulate(
+        self,
+        core: OctovoxState,
+        paid: _Rewards,
+        maps: _Maps,
+        hits: _Collisions,
+        invalid: jax.Array,
+    ) -> EpisodeSums:
+        """The episode accumulators with this decision added."""
         deg = 180.0 / math.pi
         s = core.sums
-        sums = EpisodeSums(
-            reward=s.reward + reward,
-            terms=s.terms + jnp.stack([terms[t] for t in REWARD_TERMS]),
+        angles = paid.angles
+        has_target = angles.has_target
+        return EpisodeSums(
+            reward=s.reward + paid.reward,
+            terms=s.terms + jnp.stack([paid.terms[t] for t in REWARD_TERMS]),
             detections=s.detections + core.detections,
-            class_density=s.class_density + e,
+            class_density=s.class_density + paid.class_density,
             shannon=s.shannon + ent_lib.shannon_entropy(core.buffer),
-            s_lin=s.s_lin + s_lin,
-            lingered=s.lingered + (t_n > 0),
-            walk_err=s.walk_err + jnp.where(has_target, jnp.abs(walk) * deg, 0.0),
-            look_err=s.look_err + jnp.where(has_target, jnp.abs(look) * deg, 0.0),
+            s_lin=s.s_lin + paid.s_lin,
+            lingered=s.lingered + (maps.linger_t > 0),
+            walk_err=s.walk_err + jnp.where(has_target, jnp.abs(angles.walk) * deg, 0.0),
+            look_err=s.look_err + jnp.where(has_target, jnp.abs(angles.look) * deg, 0.0),
             target_steps=s.target_steps + has_target,
-            collisions=s.collisions + collided,
+            collisions=s.collisions + hits.collided,
             invalid_actions=s.invalid_actions + invalid,
         )
-        core = core.replace(
-            drone=drone, steps=steps, active=active, scanned=scanned, done_objects=done_objects,
-            octree=octree, linger=linger, speed_hist=speed_hist, goal_times=goal_times,
-            wall_contact=wall, sums=sums, key=key,
-        )  # fmt: skip
-        metrics = {f"reward/{t}": v for t, v in terms.items()}
-        with jax.named_scope("metrics"):
-            metrics.update(self.episode_metrics(core))
-        return core, reward, done.astype(jnp.float32), trunc.astype(jnp.float32), metrics
 
     def episode_metrics(self, core: OctovoxState) -> dict[str, jax.Array]:
         """The in-depth metrics for the episode so far (f32[] each).
@@ -541,7 +651,7 @@ class OctovoxEnv(Env):
             jnp.float32
         )
         vol_true, vol_thesis = octree_lib.visited_volume(core.octree, self.octree_cfg)
-        explorable = float(np.prod(self.info.size))
+        explorable = float(np.prod(self.scene_info.size))
         steps = jnp.maximum(core.steps, 1).astype(jnp.float32)
         s = core.sums
         obj_frac = jnp.where(n_present > 0, jnp.minimum(objects / jnp.maximum(n_present, 1.0), 1.0),
@@ -555,7 +665,7 @@ class OctovoxEnv(Env):
         )
         f1_thesis = jnp.where(ok, 2.0 / inv, 0.0)
         leaves_visited = octree_lib.leaves_visited(core.octree).astype(jnp.float32)
-        thesis_leaves = thesis_leaf_count(self.info.size, self.octree_cfg.leaf)
+        thesis_leaves = thesis_leaf_count(self.scene_info.size, self.octree_cfg.leaf)
         tsteps = jnp.maximum(s.target_steps, 1.0)
         out = {
             "return": s.reward,
@@ -593,17 +703,19 @@ class OctovoxEnv(Env):
             out[f"episode_reward/{t}"] = v
         return {k: jnp.asarray(v, jnp.float32) for k, v in out.items()}
 
-    def _observe(
-        self,
-        core: OctovoxState,
-        reward: jax.Array,
-        done: jax.Array,
-        trunc: jax.Array,
-        metrics: dict[str, jax.Array],
-        info: dict[str, Any] | None = None,
+    def observe(
+        self, step: Transition, params: EnvParams, info: dict[str, Any] | None = None
     ) -> State:
-        """Ray fan, detector, buffer and the stacked observation of ``core``'s pose."""
+        """Ray fan, detector, buffer and the stacked observation of ``step.core``'s pose.
+
+        Args:
+            step: the decision (or, from ``reset``, a fresh state with zero reward and done);
+                empty ``step.metrics`` are filled with zero reward terms and the episode metrics.
+            params: traced constants.
+            info: ``State.info`` of outer wrappers, kept; ``truncation`` is set from ``step``.
+        """
         cfg, agent = self.config, self.config.agent
+        core = step.core
         drone = core.drone
         key, k_det = jax.random.split(core.key)
         obs: dict[str, jax.Array] = {}
@@ -614,30 +726,31 @@ class OctovoxEnv(Env):
                     self.bank, self.accel, core.layout, drone.pos, drone.yaw, core.scanned,
                     core.active, self.grid_cfg,
                 )  # fmt: skip
-            if agent.grid:
+            if agent.grid_obs:
                 obs["grid"] = reading.grid
             with jax.named_scope("detector"):
                 dets = det_lib.detect(
                     reading.obj, reading.dist, self.fan_lon, self.fan_lat,
                     self.bank.obj_class[core.layout], k_det, cfg.detector,
+                    p_near=params.detector_p_near,
                 )  # fmt: skip
                 buffer = ent_lib.buffer_update(core.buffer, dets.label, dets.detected, cfg.entropy)
             detections = dets.count
             in_view = jnp.any(reading.vox >= 0)
         e = ent_lib.class_density(buffer)
-        walk, look, *_, delta = self._angles(core)
+        angles = self._target_angles(core)
         vec = obs_lib.vector_obs(
             self.obs_layout,
             drone=drone,
             spawn=core.spawn,
-            size=jnp.asarray(self.info.size, jnp.float32),
-            target_speed=cfg.episode.target_speed / self.top_speed,
+            size=jnp.asarray(self.scene_info.size, jnp.float32),
+            target_speed=params.target_speed / self.top_speed,
             octree=(
                 lambda: octree_lib.octree_obs(core.octree, drone.pos, drone.yaw, self.octree_cfg)
             ),  # fmt: skip
             linger=linger_value(core.linger, self.linger_cfg),
-            walk_angle=walk,
-            look_angle=look,
+            walk_angle=angles.walk,
+            look_angle=angles.look,
             detections=detections,
             class_density=e,
             s_lin=ent_lib.s_lin(e),
@@ -647,15 +760,69 @@ class OctovoxEnv(Env):
         core = core.replace(
             buffer=buffer, detections=detections, voxels_in_view=in_view, stack=stack, key=key
         )
+        metrics = step.metrics
         if not metrics:
             metrics = {f"reward/{t}": jnp.zeros(()) for t in REWARD_TERMS}
             metrics.update(self.episode_metrics(core))
-        # Keep what outer wrappers (Brax's EpisodeWrapper, ours) keep in info; own only truncation.
-        info = {**(info or {}), "truncation": jnp.asarray(trunc, jnp.float32)}
+        # Keep what outer wrappers (Brax's EpisodeWrapper, ours) keep in info; own only truncation
+        # (under Brax's key, so that Brax's wrappers and trainers read it too).
+        info = {**(info or {}), TRUNCATION: jnp.asarray(step.truncation, jnp.float32)}
         return State(
-            pipeline_state=core, obs=obs, reward=jnp.asarray(reward, jnp.float32),
-            done=jnp.asarray(done, jnp.float32), metrics=metrics, info=info,
+            pipeline_state=core, obs=obs, reward=jnp.asarray(step.reward, jnp.float32),
+            done=jnp.asarray(step.done, jnp.float32), metrics=metrics, info=info,
         )  # fmt: skip
+
+
+class TargetAngles(NamedTuple):
+    """Where the nearest active, unscanned object lies (``OctovoxEnv._target_angles``)."""
+
+    walk: jax.Array  # f32[] rad, signed angle from the horizontal velocity (or heading) to it
+    look: jax.Array  # f32[] rad, signed angle from the heading to it
+    dist: jax.Array  # f32[] m, distance to its centre
+    speed_to_target: jax.Array  # f32[] m/s, horizontal velocity along the direction to it
+    has_target: jax.Array  # bool[] such an object exists
+    delta: jax.Array  # f32[3] its centre minus the drone's position
+
+
+class _Scanning(NamedTuple):
+    """The scanner phase of a decision (K object slots, V voxels)."""
+
+    scanned: jax.Array  # bool[K, V] scanned voxels after the decision
+    newly: jax.Array  # i32[K] voxels scanned in this decision
+    n_scanned: jax.Array  # i32[K] scanned voxels that count (the pre-scanned excluded)
+    counts: jax.Array  # i32[K] voxels that count per slot
+    present: jax.Array  # bool[K] slots holding an object in this layout
+    done_objects: jax.Array  # bool[K] completed slots
+    goal_times: jax.Array  # f32[K] decision of each completion, -1 if none
+    active: jax.Array  # bool[K] visible slots after the sequential reveal or respawn
+
+
+class _Maps(NamedTuple):
+    """The map phase of a decision."""
+
+    octree: octree_lib.OctreeState
+    new_leaves: jax.Array  # i32[] octree leaves that became known
+    linger: LingerState
+    linger_t: jax.Array  # f32[] t_n in [0, 2]
+
+
+class _Collisions(NamedTuple):
+    """The collision phase of a decision."""
+
+    collided: jax.Array  # bool[] a penalized collision
+    ends_episode: jax.Array  # bool[] a collision that ends the episode
+    wall: jax.Array  # bool[] touching a boundary wall (or outside the box) after the decision
+
+
+class _Rewards(NamedTuple):
+    """The reward phase of a decision."""
+
+    speed_hist: jax.Array  # f32[W] the speed ring buffer with this decision's speed
+    angles: TargetAngles  # to the target chosen from the slots the agent acted on
+    class_density: jax.Array  # f32[] e of the buffer the agent acted on
+    s_lin: jax.Array  # f32[] S_LIN(e) (1 when the agent does not modulate R_LIN)
+    terms: dict[str, jax.Array]  # f32[] per term of REWARD_TERMS
+    reward: jax.Array  # f32[] their sum
 
 
 # ---------------------------------------------------------------------------------- factory

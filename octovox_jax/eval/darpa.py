@@ -223,7 +223,7 @@ def make_result(spec: EvalSpec, p: Prepared, roll: RolloutResult) -> dict[str, A
         "max_steps": p.max_steps,
         "decision_seconds": dt,
         "seed": spec.seed,
-        "num_layouts": env.info.num_layouts,
+        "num_layouts": env.scene_info.num_layouts,
         "bank_seed": env.config.bank_seed,
         "deterministic": spec.deterministic,
         "device": str(jax.devices()[0]),

@@ -123,7 +123,7 @@ def map_figure(result: dict) -> plt.Figure:
     """The figure of ``plot_map`` (not saved)."""
     roll, env = result["_rollout"], result["_env"]
     trace = roll.trace
-    info = env.info
+    info = env.scene_info
     bank = env.bank
     layout = int(trace.layout)
     sx, sy, _ = info.size

@@ -12,7 +12,6 @@ both profiles run through one compilation on the same actions and the same episo
 from __future__ import annotations
 
 import argparse
-import copy
 
 import jax
 import jax.numpy as jnp
@@ -35,17 +34,16 @@ def term_magnitudes(
         {profile: {term: mean |value| per decision}}.
     """
     base = make_env(agent, scene, num_layouts=num_layouts)
+    wrapped = AutoResetWrapper(base)
 
     def rollout(rp, key):
-        env = copy.copy(base)  # the same env with other reward constants
-        env.reward_params = rp
-        wrapped = AutoResetWrapper(env)
+        params = base.default_params.replace(reward=rp)  # the same env, other reward constants
         k_reset, k_act = jax.random.split(key)
-        state = jax.vmap(wrapped.reset)(jax.random.split(k_reset, envs))
+        state = jax.vmap(lambda k: wrapped.reset(k, params))(jax.random.split(k_reset, envs))
 
         def one(state, k):
             action = jax.random.uniform(k, (envs, 4), minval=-1.0, maxval=1.0)
-            state = jax.vmap(wrapped.step)(state, action)
+            state = jax.vmap(lambda s, a: wrapped.step(s, a, params))(state, action)
             terms = jnp.stack([state.metrics[f"reward/{t}"] for t in REWARD_TERMS], -1)
             return state, jnp.abs(terms)  # [E, T]
 

@@ -51,7 +51,7 @@ def build_video_model(env, trace):
 
     from octovox_jax.physics.model import build_spec
 
-    info, bank = env.info, env.bank
+    info, bank = env.scene_info, env.bank
     layout = int(trace.layout)
     spec = build_spec(env.config.drone, info.size)
     spec.visual.global_.offwidth = 640
@@ -133,7 +133,7 @@ class Replay:
         self.scan_step = np.asarray(roll.trace_scan_step)
         self.goal_times = np.asarray(self.trace.goal_times)
         self.present = np.asarray(env.bank.obj_class[self.layout]) >= 0
-        self.sequential = env.info.mode == "sequential"
+        self.sequential = env.scene_info.mode == "sequential"
 
     @property
     def decisions(self) -> range:
@@ -242,7 +242,7 @@ def map_frames(result: dict, seconds: float = 60.0, fps: int = 10) -> tuple[np.n
 
     rp = Replay(result, seconds, fps)
     env, bank = rp.env, rp.env.bank
-    sx, sy = float(env.info.size[0]), float(env.info.size[1])
+    sx, sy = float(env.scene_info.size[0]), float(env.scene_info.size[1])
     scale = MAP_SIDE / max(sx, sy)  # pixels per metre
     width, height = max(1, round(sx * scale)), max(1, round(sy * scale))
 
@@ -250,7 +250,7 @@ def map_frames(result: dict, seconds: float = 60.0, fps: int = 10) -> tuple[np.n
         return x * scale, height - y * scale  # y up
 
     occ = np.asarray(bank.occ[rp.layout])
-    p = env.info.pitch
+    p = env.scene_info.pitch
     rgb = np.full((occ.shape[1], occ.shape[0], 3), 255, np.uint8)  # rows: y, columns: x
     rgb[(occ == OBSTACLE).any(axis=2).T] = (115, 100, 85)
     rgb[(occ == BOUNDARY).any(axis=2).T] = (0, 0, 0)

@@ -38,6 +38,8 @@ Obstacles and objects are checked against the occupancy grid every physics step 
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -258,21 +260,9 @@ class Drone:
         cfg = self.config
         params = self.params if params is None else params
         action = sanitize_action(action)
-        if bank is not None:
-            if layout is None:
-                raise ValueError("step with a bank needs the env's layout index")
-            if tuple(float(x) for x in bank.info.size) != self.scene_size:
-                raise ValueError(
-                    f"bank scene size {bank.info.size} != drone scene size {self.scene_size}"
-                )
+        self._check_step_args(bank, layout, key)
         noisy = cfg.motor_noise > 0
-        if noisy and key is None:
-            raise ValueError("motor noise is on (config.motor_noise > 0): pass a PRNG key")
         keys = jax.random.split(key, cfg.substeps) if noisy else jnp.zeros((cfg.substeps, 0))
-
-        samples = cfg.sweep_samples
-        fractions = jnp.arange(1, samples + 1, dtype=jnp.float32) / samples  # f32[S]
-        max_motion = cfg.max_step_motion
 
         def substep(carry, sub_key):
             ds, ground, boundary, obstacle, obj = carry
@@ -280,43 +270,18 @@ class Drone:
             if noisy:
                 a = jnp.clip(a + params.motor_noise * jax.random.normal(sub_key, (4,)), -1.0, 1.0)
             new, hit_ground, hit_wall = self.physics_step(ds, a, params)
-
-            # Speed guard: never move further in one step than the grid check covers.
             p0 = ds.qpos[:3]
-            disp = new.qpos[:3] - p0
-            dist = jnp.sqrt(jnp.sum(jnp.square(disp)))
-            disp = disp * jnp.minimum(1.0, max_motion / jnp.maximum(dist, 1e-12))
-            p1 = p0 + disp
-            qpos = new.qpos.at[:3].set(p1)
+            disp = self._guard_motion(p0, new.qpos[:3])
+            qpos = new.qpos.at[:3].set(p0 + disp)
             qvel = new.qvel
-
             if bank is not None:
-                centers = p0[None] + fractions[:, None] * disp[None]  # f32[S, 3]
-                hits = collision.capsule_hits(
-                    bank.occ,
-                    layout,
-                    centers,
-                    pitch=bank.info.pitch,
-                    radius=cfg.radius,
-                    half_segment=cfg.half_segment,
-                    span=max_motion * (samples - 1) / samples,
-                    active=active,
-                )
-                stop = hits.solid | (hits.boundary if cfg.stop_on_boundary else False)
-                first = jnp.argmax(stop)  # first pose that touches; 0 when none
-                stopped = jnp.any(stop)
-                # Only the first touching pose counts: the drone never gets past it.
-                upto = jnp.arange(samples) <= jnp.where(stopped, first, samples - 1)
-                hit_wall = hit_wall | jnp.any(hits.boundary & upto)
-                obstacle = obstacle | jnp.any(hits.obstacle & upto)
-                slot = jnp.where(stopped, hits.object_slot[first], collision.NO_OBJECT)
-                obj = jnp.where(obj >= 0, obj, slot)
+                sweep = self._sweep(bank, layout, active, p0, disp)
+                hit_wall = hit_wall | sweep.boundary
+                obstacle = obstacle | sweep.obstacle
+                obj = jnp.where(obj >= 0, obj, sweep.slot)
                 if cfg.stop_on_collision:
-                    free = jnp.where(first > 0, fractions[jnp.maximum(first - 1, 0)], 0.0)
-                    p_stop = p0 + free * disp
-                    qpos = jnp.where(stopped, qpos.at[:3].set(p_stop), qpos)
-                    qvel = jnp.where(stopped, qvel.at[:3].set(0.0), qvel)
-
+                    qpos = jnp.where(sweep.stopped, qpos.at[:3].set(sweep.p_stop), qpos)
+                    qvel = jnp.where(sweep.stopped, qvel.at[:3].set(0.0), qvel)
             ds = DroneState(qpos=qpos, qvel=qvel, qacc_warmstart=new.qacc_warmstart)
             return (ds, ground | hit_ground, boundary | hit_wall, obstacle, obj), None
 
@@ -324,10 +289,78 @@ class Drone:
         init = (ds, false, false, false, jnp.asarray(collision.NO_OBJECT, jnp.int32))
         (ds, ground, boundary, obstacle, obj), _ = jax.lax.scan(substep, init, keys)
         ds = ds.replace(qpos=ds.qpos.at[3].set(_wrap_angle(ds.qpos[3])))
+        return ds, self._contact(ds, ground, boundary, obstacle, obj)
 
+    def _check_step_args(
+        self, bank: SceneBank | None, layout: jax.Array | None, key: jax.Array | None
+    ) -> None:
+        """Trace-time checks of ``step``'s optional arguments."""
+        if bank is not None:
+            if layout is None:
+                raise ValueError("step with a bank needs the env's layout index")
+            if tuple(float(x) for x in bank.info.size) != self.scene_size:
+                raise ValueError(
+                    f"bank scene size {bank.info.size} != drone scene size {self.scene_size}"
+                )
+        if self.config.motor_noise > 0 and key is None:
+            raise ValueError("motor noise is on (config.motor_noise > 0): pass a PRNG key")
+
+    def _guard_motion(self, p0: jax.Array, p1: jax.Array) -> jax.Array:
+        """Speed guard: the motion f32[3] from ``p0`` toward ``p1``, never longer than the grid
+        check covers (``config.max_step_motion``)."""
+        disp = p1 - p0
+        dist = jnp.sqrt(jnp.sum(jnp.square(disp)))
+        return disp * jnp.minimum(1.0, self.config.max_step_motion / jnp.maximum(dist, 1e-12))
+
+    def _sweep(
+        self,
+        bank: SceneBank,
+        layout: jax.Array,
+        active: jax.Array | None,
+        p0: jax.Array,
+        disp: jax.Array,
+    ) -> _Sweep:
+        """The occupancy-grid check of one physics step's motion ``disp`` f32[3] from ``p0``
+        f32[3], at ``sweep_samples`` capsule poses along it; only the first touching pose
+        counts (the drone never gets past it)."""
+        cfg = self.config
+        samples = cfg.sweep_samples
+        fractions = jnp.arange(1, samples + 1, dtype=jnp.float32) / samples  # f32[S]
+        centers = p0[None] + fractions[:, None] * disp[None]  # f32[S, 3]
+        hits = collision.capsule_hits(
+            bank.occ,
+            layout,
+            centers,
+            pitch=bank.info.pitch,
+            radius=cfg.radius,
+            half_segment=cfg.half_segment,
+            span=cfg.max_step_motion * (samples - 1) / samples,
+            active=active,
+        )
+        stop = hits.solid | (hits.boundary if cfg.stop_on_boundary else False)
+        first = jnp.argmax(stop)  # first pose that touches; 0 when none
+        stopped = jnp.any(stop)
+        upto = jnp.arange(samples) <= jnp.where(stopped, first, samples - 1)
+        boundary = jnp.any(hits.boundary & upto)
+        obstacle = jnp.any(hits.obstacle & upto)
+        slot = jnp.where(stopped, hits.object_slot[first], collision.NO_OBJECT)
+        # The last free checked pose (the step's start when the first pose already touches).
+        free = jnp.where(first > 0, fractions[jnp.maximum(first - 1, 0)], 0.0)
+        return _Sweep(stopped=stopped, p_stop=p0 + free * disp, boundary=boundary,
+                      obstacle=obstacle, slot=slot)  # fmt: skip
+
+    def _contact(
+        self,
+        ds: DroneState,
+        ground: jax.Array,
+        boundary: jax.Array,
+        obstacle: jax.Array,
+        obj: jax.Array,
+    ) -> Contact:
+        """The decision's ``Contact`` from its substeps' hits and the final state."""
         size = jnp.asarray(self.scene_size, jnp.float32)
         outside = jnp.any((ds.pos < 0.0) | (ds.pos >= size))
-        contact = Contact(
+        return Contact(
             hit_ground=ground,
             hit_boundary=boundary,
             hit_obstacle=obstacle,
@@ -335,7 +368,16 @@ class Drone:
             outside=outside,
             any=ground | boundary | obstacle | (obj >= 0),
         )
-        return ds, contact
+
+
+class _Sweep(NamedTuple):
+    """One physics step's occupancy-grid check (``Drone._sweep``)."""
+
+    stopped: jax.Array  # bool[] some checked pose touches an obstacle or object cell
+    p_stop: jax.Array  # f32[3] the last free checked pose
+    boundary: jax.Array  # bool[] a boundary cell is touched up to the first touching pose
+    obstacle: jax.Array  # bool[] an obstacle cell is touched up to it
+    slot: jax.Array  # i32[] the object slot of the first touching pose, NO_OBJECT for none
 
 
 def _wrap_angle(a: jax.Array) -> jax.Array:

@@ -60,6 +60,7 @@ from flax import struct
 from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
+from octovox_jax.api import step_report
 from octovox_jax.rl.gae import compute_gae, normalize_advantages
 from octovox_jax.rl.icm import ICM, ICMConfig, icm_loss, intrinsic_rewards
 from octovox_jax.rl.losses import (
@@ -370,14 +371,15 @@ class PPOTrainer:
             env_action = jnp.clip(action, -cfg.action_clip, cfg.action_clip) / cfg.action_clip
             nxt = self.env.step(state, env_action)
             done = nxt.done
+            report = step_report(nxt)
             final_value = None
-            if "final_obs" in nxt.info:
+            if report.final_obs is not None:
                 # The truncation bootstrap V(s_T) from the env's pre-reset observation.
-                final_value = ac.value(params, quantize_obs(nxt.info["final_obs"], cfg.image_dtype))
-            ep = {k: jnp.sum(v * done) for k, v in nxt.info["episode_metrics"].items()}
+                final_value = ac.value(params, quantize_obs(report.final_obs, cfg.image_dtype))
+            ep = {k: jnp.sum(v * done) for k, v in report.episode_metrics.items()}
             step_metrics = {k: jnp.mean(v) for k, v in nxt.metrics.items()}
             out = (
-                stored, action, log_prob, value, nxt.reward, done, nxt.info["truncation"],
+                stored, action, log_prob, value, nxt.reward, done, report.truncation,
                 final_value,
             )  # fmt: skip
             return nxt, (out, ep, jnp.sum(done), step_metrics)

@@ -46,6 +46,7 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 from flax import struct
 
+from octovox_jax.api import step_report
 from octovox_jax.rl.networks import NetworkBody, NetworkConfig, _dense, example_obs
 from octovox_jax.rl.optim import AdamConfig, AdamState, adam_init, adam_update, linear_decay
 from octovox_jax.rl.ppo import SCHEDULES
@@ -288,18 +289,19 @@ class SACTrainer:
             noise = jax.random.normal(step_key, mean.shape, jnp.float32)
             action, _ = squashed_sample(mean, log_std, noise, cfg.tanh_eps)
             nxt = self.env.step(state, action)
+            report = step_report(nxt)
             i = buf.head
             buf = buf.replace(
                 obs=jax.tree_util.tree_map(lambda b, x: b.at[i].set(x), buf.obs, stored),
                 actions=buf.actions.at[i].set(action),
                 rewards=buf.rewards.at[i].set(nxt.reward),
                 dones=buf.dones.at[i].set(nxt.done),
-                truncations=buf.truncations.at[i].set(nxt.info["truncation"]),
+                truncations=buf.truncations.at[i].set(report.truncation),
                 head=(i + 1) % cfg.capacity,
                 size=jnp.minimum(buf.size + 1, cfg.capacity),
             )
             done = nxt.done
-            ep = {k: jnp.sum(v * done) for k, v in nxt.info["episode_metrics"].items()}
+            ep = {k: jnp.sum(v * done) for k, v in report.episode_metrics.items()}
             step_metrics = {k: jnp.mean(v) for k, v in nxt.metrics.items()}
             return (nxt, buf), (ep, jnp.sum(done), step_metrics, nxt.reward)
 

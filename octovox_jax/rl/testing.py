@@ -2,9 +2,10 @@
 
 ``PointMassEnv`` is batched and auto-resetting exactly like the real env is: ``reset(keys[B])``,
 ``step(state, action[B, 4])``, observations ``{"state": f32[B, 6]}`` or, with ``grid=True``,
-``{"state": f32[B, 6], "grid": f32[B, H, W, 4]}``; ``reward``/``done`` f32[B]; ``info`` holding
-``"truncation"`` f32[B] and ``"episode_metrics"`` (a dict of f32[B], valid where ``done``) and,
-with ``final_obs=True``, ``"final_obs"`` (the observation before an auto-reset);
+``{"state": f32[B, 6], "grid": f32[B, H, W, 4]}``; ``reward``/``done`` f32[B]; an
+``api.StepReport`` (``api.step_report(state)``) with ``truncation`` f32[B] and
+``episode_metrics`` (a dict of f32[B], valid where ``done``) and, with ``final_obs=True``,
+``final_obs`` (the observation before an auto-reset);
 ``metrics`` holding the per-step reward terms as ``reward/<term>``.
 
 A point in the cube [-1, 1]^3 moves with velocity ``speed * action[:3]`` (the fourth action, the
@@ -21,6 +22,8 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 from flax import struct
 
+from octovox_jax.api import StepReport, with_report
+
 
 @dataclasses.dataclass(frozen=True)
 class PointMassConfig:
@@ -36,7 +39,7 @@ class PointMassConfig:
     progress_scale: float = 1.0  # reward per unit of distance gained
     reach_bonus: float = 1.0
     time_penalty: float = 0.01
-    final_obs: bool = False  # put the pre-reset observation in info["final_obs"] (see rl.ppo)
+    final_obs: bool = False  # report the pre-reset observation (StepReport.final_obs, see rl.ppo)
 
 
 @struct.dataclass
@@ -77,17 +80,19 @@ class PointMassEnv(Env):
         """Start B episodes; ``rng`` is u32[B, 2] (one key per env)."""
         ps = jax.vmap(self._fresh)(rng)
         zeros = jnp.zeros(ps.t.shape, jnp.float32)
-        info = {"truncation": zeros, "episode_metrics": self._episode_metrics(ps, zeros)}
-        if self.cfg.final_obs:
-            info["final_obs"] = self._obs(ps)
-        return State(
+        report = StepReport(
+            truncation=zeros,
+            episode_metrics=self._episode_metrics(ps, zeros),
+            final_obs=self._obs(ps) if self.cfg.final_obs else None,
+        )
+        state = State(
             pipeline_state=ps,
             obs=self._obs(ps),
             reward=zeros,
             done=zeros,
             metrics=self._reward_metrics(zeros, zeros, zeros),
-            info=info,
         )
+        return with_report(state, report)
 
     def step(self, state: State, action: jax.Array) -> State:
         """Advance every env by one step; ``action`` f32[B, 4] in [-1, 1]."""
@@ -119,17 +124,19 @@ class PointMassEnv(Env):
             return jnp.where(mask, new, old)
 
         nxt = jax.tree_util.tree_map(pick, fresh, ended)
-        info = {"truncation": truncation, "episode_metrics": ep_metrics}
-        if cfg.final_obs:
-            info["final_obs"] = self._obs(ended)
-        return State(
+        report = StepReport(
+            truncation=truncation,
+            episode_metrics=ep_metrics,
+            final_obs=self._obs(ended) if cfg.final_obs else None,
+        )
+        state = State(
             pipeline_state=nxt,
             obs=self._obs(nxt),
             reward=reward,
             done=done,
             metrics=self._reward_metrics(r_progress, r_reach, r_time),
-            info=info,
         )
+        return with_report(state, report)
 
     # -- internals ------------------------------------------------------------------------------
 

@@ -304,17 +304,24 @@ def object_visibility(
     )
 
 
-def p_correct(dist: jax.Array, hidden: jax.Array, cfg: DetectorConfig) -> jax.Array:
+def p_correct(
+    dist: jax.Array,
+    hidden: jax.Array,
+    cfg: DetectorConfig,
+    p_near: jax.Array | float | None = None,
+) -> jax.Array:
     """Probability that the reported class is right (module docstring).
 
     Args:
         dist: f32[...] mean distance of the visible cells, metres.
         hidden: f32[...] hidden fraction in [0, 1].
         cfg: detector config.
+        p_near: f32[] the probability near and unhidden (may be traced); None: ``cfg.p_near``.
     """
     if not cfg.confusion:
         return jnp.ones(jnp.shape(dist), jnp.float32)
-    p = cfg.p_near - cfg.dist_slope * jnp.maximum(0.0, dist - cfg.d_near)
+    p_near = cfg.p_near if p_near is None else p_near
+    p = p_near - cfg.dist_slope * jnp.maximum(0.0, dist - cfg.d_near)
     p = p - cfg.hidden_slope * hidden
     return jnp.clip(p, cfg.p_floor, 1.0).astype(jnp.float32)
 
@@ -328,6 +335,7 @@ def detect(
     key: jax.Array,
     cfg: DetectorConfig,
     full_cells: jax.Array | None = None,
+    p_near: jax.Array | float | None = None,
 ) -> Detections:
     """Run the simulated detector on one decision's grid-sensor fan.
 
@@ -340,6 +348,8 @@ def detect(
         key: PRNG key for this decision.
         cfg: detector config.
         full_cells: optional f32[K] unoccluded footprints (``object_visibility``).
+        p_near: f32[] ``p_correct``'s probability near and unhidden (may be traced); None:
+            ``cfg.p_near``.
 
     Returns:
         ``Detections``: an object is detected when at least ``min_cells`` of its cells are
@@ -355,7 +365,7 @@ def detect(
         conf = jnp.asarray(confusion_matrix(cfg))
         rows = conf[true]  # [K, 20]
         k_ok, k_lab = jax.random.split(key)
-        right = jax.random.uniform(k_ok, (k,)) < p_correct(v.dist, v.hidden, cfg)
+        right = jax.random.uniform(k_ok, (k,)) < p_correct(v.dist, v.hidden, cfg, p_near)
         logits = jnp.where(rows > 0, jnp.log(jnp.where(rows > 0, rows, 1.0)), -jnp.inf)
         other = jax.random.categorical(k_lab, logits, axis=-1).astype(jnp.int32)
         can_confuse = jnp.any(rows > 0, axis=-1)

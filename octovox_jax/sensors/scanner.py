@@ -141,6 +141,7 @@ def scan(
     active: jax.Array,
     key: jax.Array,
     cfg: ScannerConfig = ScannerConfig(),
+    success_prob: jax.Array | float | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """One scanner decision for one drone (vmap over envs).
 
@@ -154,6 +155,8 @@ def scan(
         active: bool[K] object slots present (inactive ones are neither scanned nor occluding).
         key: PRNG key.
         cfg: static scanner settings.
+        success_prob: f32[] probability that a visible voxel is scanned (may be traced); None:
+            ``cfg.success_prob``.
 
     Returns:
         (scanned bool[K, V] updated mask, newly int32[K] voxels scanned this decision per slot).
@@ -161,8 +164,38 @@ def scan(
     n_obj, n_vox = scanned.shape
     if n_obj == 0 or n_vox == 0:  # nothing to scan
         return scanned, jnp.zeros(n_obj, jnp.int32)
+    p = cfg.success_prob if success_prob is None else success_prob
     live = active & (bank.obj_class[layout] >= 0)
-    asset = bank.obj_asset[layout]
+    p_loc, centre, reach = _local_volume(bank, layout, pos, yaw, cfg)
+    sel, sel_ok = _near_objects(bank, accel, layout, live, centre, reach, cfg)
+    tier = _candidate_tiers(bank, accel, layout, scanned, sel, sel_ok, p_loc, centre, reach, cfg)
+
+    k_start, k_scan = jax.random.split(key)
+    n_near = sel.shape[0]
+    pool = n_near * n_vox
+    start = jax.random.randint(k_start, (), 0, pool)
+    budget = min(cfg.max_candidates, pool)
+    j_idx, ok = _two_tier(tier == 1, tier == 2, budget, start)
+    k_i = sel[j_idx // n_vox]
+    idx = k_i * n_vox + j_idx % n_vox  # flat (slot, voxel) index
+
+    seen = ok & _line_of_sight(bank, accel, layout, pos, active, k_i, idx, budget, cfg)
+    success = seen & jax.random.bernoulli(k_scan, p, (budget,))
+
+    flat = jnp.where(success, idx, n_obj * n_vox)  # out of range: dropped
+    new_scanned = scanned.reshape(-1).at[flat].set(True, mode="drop").reshape(n_obj, n_vox)
+    newly = jnp.zeros(n_obj, jnp.int32).at[k_i].add(success.astype(jnp.int32))
+    return new_scanned, newly
+
+
+def _local_volume(
+    bank: SceneBank, layout: jax.Array, pos: jax.Array, yaw: jax.Array, cfg: ScannerConfig
+) -> tuple[jax.Array, jax.Array, float]:
+    """The drone and the scanner volume in every object's local frame.
+
+    Returns:
+        (drone position f32[K, 3], volume centre f32[K, 3], volume reach in metres), local frames.
+    """
     o_yaw = bank.obj_yaw[layout]
     c, s = jnp.cos(o_yaw), jnp.sin(o_yaw)
     rel = pos[None, :] - bank.obj_pos[layout]  # [K, 3] drone relative to each object's origin
@@ -180,21 +213,61 @@ def scan(
         reach = cfg.diameter / 2
     else:
         centre, reach = p_loc, cfg.big_range
+    return p_loc, centre, reach
 
-    # Only the objects whose bounding sphere meets the volume are examined, nearest first.
+
+def _near_objects(
+    bank: SceneBank,
+    accel: RayAccel,
+    layout: jax.Array,
+    live: jax.Array,
+    centre: jax.Array,
+    reach: float,
+    cfg: ScannerConfig,
+) -> tuple[jax.Array, jax.Array]:
+    """The objects whose bounding sphere meets the volume, nearest first.
+
+    Args:
+        live: bool[K] slots that exist and are active.
+        centre: f32[K, 3] the volume's centre in each object's frame.
+
+    Returns:
+        (slots int32[J], J = min(max_objects, K); meets bool[J] the slot meets the volume).
+    """
+    asset = bank.obj_asset[layout]
     pitch_k = bank.asset_pitch[asset]
     box_lo, box_hi = accel.asset_lo[asset], accel.asset_hi[asset]
     b_centre = bank.asset_origin[asset] + 0.5 * (box_lo + box_hi) * pitch_k[:, None]
     b_radius = 0.5 * pitch_k * jnp.sqrt(jnp.sum((box_hi - box_lo) ** 2, -1))
     gap = jnp.sqrt(jnp.sum((b_centre - centre) ** 2, -1)) - b_radius
     near = live & (gap <= reach)
-    n_near = min(cfg.max_objects, n_obj)
+    n_near = min(cfg.max_objects, live.shape[0])
     sel = jnp.argsort(jnp.where(near, gap, jnp.inf))[:n_near].astype(jnp.int32)  # [J] slots
-    sel_ok = near[sel]
+    return sel, near[sel]
 
-    # Everything per voxel is computed in the objects' local frames from the small shared asset
-    # tables (cache-resident): no per-env [K, V, 3] copy of the bank's voxel positions is made.
-    a_sel = asset[sel]
+
+def _candidate_tiers(
+    bank: SceneBank,
+    accel: RayAccel,
+    layout: jax.Array,
+    scanned: jax.Array,
+    sel: jax.Array,
+    sel_ok: jax.Array,
+    p_loc: jax.Array,
+    centre: jax.Array,
+    reach: float,
+    cfg: ScannerConfig,
+) -> jax.Array:
+    """Which voxels of the selected objects are candidates, and in which tier.
+
+    Everything per voxel is computed in the objects' local frames from the small shared asset
+    tables (cache-resident): no per-env [K, V, 3] copy of the bank's voxel positions is made.
+
+    Returns:
+        u8[J, V]: 0 not a candidate (scanned, invalid or outside the volume), 1 an unscanned voxel
+        inside the volume facing the drone, 2 any other unscanned voxel inside it.
+    """
+    a_sel = bank.obj_asset[layout][sel]
     v = accel.asset_centre[a_sel]  # [J, V, 3] local
     n = accel.asset_normal[a_sel]
     p_sel, c_sel = p_loc[sel], centre[sel]
@@ -213,19 +286,34 @@ def scan(
     # side, occluded) and would otherwise use up the budget.
     toward = -(n[..., 0] * dx + n[..., 1] * dy + n[..., 2] * dz)
     front = (toward > 0) | ((n[..., 0] == 0) & (n[..., 1] == 0) & (n[..., 2] == 0))
-
-    k_start, k_scan = jax.random.split(key)
-    pool = n_near * n_vox
-    start = jax.random.randint(k_start, (), 0, pool)
-    budget = min(cfg.max_candidates, pool)
     # One pass over the (object, voxel) pairs writes a byte per voxel (0 skip, 1 front, 2 other);
     # without the materialization XLA recomputes (or writes out as floats) the per-voxel geometry
     # in each consumer.
-    tier = materialize(jnp.where(want, jnp.where(front, 1, 2), 0).astype(jnp.uint8))
-    j_idx, ok = _two_tier(tier == 1, tier == 2, budget, start)
-    k_i = sel[j_idx // n_vox]
-    idx = k_i * n_vox + j_idx % n_vox  # flat (slot, voxel) index
+    return materialize(jnp.where(want, jnp.where(front, 1, 2), 0).astype(jnp.uint8))
 
+
+def _line_of_sight(
+    bank: SceneBank,
+    accel: RayAccel,
+    layout: jax.Array,
+    pos: jax.Array,
+    active: jax.Array,
+    k_i: jax.Array,
+    idx: jax.Array,
+    budget: int,
+    cfg: ScannerConfig,
+) -> jax.Array:
+    """Whether the ray from the drone to each candidate voxel's centre first hits that voxel's
+    object within ``los_tolerance`` pitches of the centre.
+
+    Args:
+        k_i: int32[M] each candidate's object slot.
+        idx: int32[M] each candidate's flat (slot, voxel) index.
+        budget: M.
+
+    Returns:
+        bool[M].
+    """
     target = bank.vox_pos[layout].reshape(-1, 3)[idx]  # [M, 3]: M entries read in place
     ray = target - pos
     dist = jnp.maximum(jnp.sqrt(ray[:, 0] ** 2 + ray[:, 1] ** 2 + ray[:, 2] ** 2), 1e-6)
@@ -236,10 +324,4 @@ def scan(
     hit = cast_rays(bank, accel, layout, pos, ray / dist[:, None], dist + pitch, active, ray_cfg)
     miss = hit.point - target
     near = miss[:, 0] ** 2 + miss[:, 1] ** 2 + miss[:, 2] ** 2 <= (cfg.los_tolerance * pitch) ** 2
-    seen = ok & (hit.obj == k_i) & near
-    success = seen & jax.random.bernoulli(k_scan, cfg.success_prob, (budget,))
-
-    flat = jnp.where(success, idx, n_obj * n_vox)  # out of range: dropped
-    new_scanned = scanned.reshape(-1).at[flat].set(True, mode="drop").reshape(n_obj, n_vox)
-    newly = jnp.zeros(n_obj, jnp.int32).at[k_i].add(success.astype(jnp.int32))
-    return new_scanned, newly
+    return (hit.obj == k_i) & near

@@ -85,7 +85,7 @@ def test_proposed_method_explorer_entropy_8():
     c = parse_agent("explorer-entropy-8")
     # A.6.7 / §5.1.5: voxel-entropy-nospeed-octree-pigeon-pathak with leaf 8.
     assert (c.policy, c.leaf_size, c.trainer) == ("learned", 8, "ppo")
-    assert c.grid and c.voxel_vision and c.octree_obs and c.linger_obs and c.pigeon_obs
+    assert c.grid_obs and c.voxel_vision and c.octree_obs and c.linger_obs and c.pigeon_obs
     assert c.entropy_obs and c.train_entropy and c.linger_entropy
     assert c.r_vox and c.vox_strength == 1.0 and not c.vox_normalized
     assert c.r_oct and c.r_linger and c.icm and not c.r_min_speed
@@ -100,16 +100,16 @@ def test_proposed_method_explorer_entropy_8():
 
 # Representative agents: (name, {field: expected}) from Tables A.2/A.3 and the text (module doc).
 REPRESENTATIVE = [
-    ("random-agent", dict(policy="random", grid=False, r_vox=False, r_oct=False, icm=False)),
-    ("octree-4", dict(octree_obs=True, linger_obs=True, r_oct=True, r_vox=False, grid=True,
+    ("random-agent", dict(policy="random", grid_obs=False, r_vox=False, r_oct=False, icm=False)),
+    ("octree-4", dict(octree_obs=True, linger_obs=True, r_oct=True, r_vox=False, grid_obs=True,
                       voxel_vision=False, pigeon_obs=False, r_min_speed=True, leaf_size=4)),
     ("octree-16-constrained-pigeon-pathak", dict(constrained=True, pigeon_obs=True, icm=True,
                                                  leaf_size=16, r_oct=True)),
-    ("blind-octree-explorer-nospeed", dict(grid=False, octree_obs=False, linger_obs=False,
+    ("blind-octree-explorer-nospeed", dict(grid_obs=False, octree_obs=False, linger_obs=False,
                                            pigeon_obs=False, r_oct=True, r_min_speed=False)),
     ("pathak-16-constr-nospeed-nolinger", dict(icm=True, r_oct=True, octree_obs=False,
                                                constrained=True, r_min_speed=False,
-                                               r_linger=False, leaf_size=16, grid=True)),
+                                               r_linger=False, leaf_size=16, grid_obs=True)),
     ("voxel", dict(voxel_vision=True, r_vox=True, vox_normalized=True, speed_off_in_fov=True,
                    r_oct=False, octree_obs=False)),
     ("voxel++025", dict(vox_strength=0.25, vox_normalized=False, voxel_vision=True,
@@ -117,7 +117,7 @@ REPRESENTATIVE = [
     ("voxel++100-nospeed-nolinger-oracle-8", dict(vox_strength=1.0, r_min_speed=False,
                                                   r_linger=False, oracle_obs=True,
                                                   r_shortest_path=False, leaf_size=8)),
-    ("blind-agent-voxel", dict(grid=False, voxel_vision=False, r_vox=True, r_min_speed=True)),
+    ("blind-agent-voxel", dict(grid_obs=False, voxel_vision=False, r_vox=True, r_min_speed=True)),
     ("shortest-path", dict(oracle_obs=True, r_shortest_path=True, voxel_vision=False, r_vox=True,
                            speed_off_in_fov=True)),
     ("shortest-path+vision-nospeed", dict(oracle_obs=True, r_shortest_path=True,
@@ -261,7 +261,7 @@ def test_unknown_names_raise_listing_valid_ones(name, culprit):
         ("voxel++100-noTrainEntropy", "-noTrainEntropy needs train_entropy=True"),
         ("octree-4-normalized", "-normalized needs r_vox=True"),
         ("voxel++025-normalized", "-normalized needs vox_strength=1.0"),
-        ("ev_smallcam.blind-agent-voxel", "ev_smallcam. needs grid=True"),
+        ("ev_smallcam.blind-agent-voxel", "ev_smallcam. needs grid_obs=True"),
         ("random-sac", "-sac needs policy='learned'"),
     ],
 )
@@ -289,7 +289,7 @@ def test_agent_config_validates_fields():
     with pytest.raises(ValueError, match="vox_strength"):
         AgentConfig(name="x", base="voxel", vox_strength=0.0)
     with pytest.raises(ValueError, match="need the grid"):
-        AgentConfig(name="x", base="voxel", grid=False, voxel_vision=True)
+        AgentConfig(name="x", base="voxel", grid_obs=False, voxel_vision=True)
 
 
 def test_docstring_tables_match_registry():

@@ -108,7 +108,7 @@ def test_clearance_matches_the_capsule_collision_test(env):
     """Negative clearance to some cell <=> the physics' capsule test touches a solid cell."""
     ctrl = ScriptedController(env)
     core = env.reset(jax.random.PRNGKey(3)).pipeline_state
-    d, pitch = env.config.drone, env.info.pitch
+    d, pitch = env.config.drone, env.scene_info.pitch
     # Poses round the layout's objects, where cells of every kind are near.
     centres = np.asarray(env.obj_centre)[int(core.layout)]
     rng = np.random.default_rng(0)

@@ -60,7 +60,7 @@ def test_agent_runs_50_steps(agent):
     size = env.observation_size
     final, (reward, done, obs, layout) = _random_rollout(env, 50)
     assert obs["state"].shape == (50, 2, *size["state"])
-    if env.config.agent.grid:
+    if env.config.agent.grid_obs:
         assert obs["grid"].shape == (50, 2, *size["grid"])
     else:
         assert "grid" not in obs and "grid" not in size
@@ -78,7 +78,7 @@ def test_every_agent_traces_with_declared_shapes(agent):
     _, (reward, done, obs, layout) = out
     size = env.observation_size
     assert obs["state"].shape == (50, 2, *size["state"])
-    assert ("grid" in obs) == env.config.agent.grid == ("grid" in size)
+    assert ("grid" in obs) == env.config.agent.grid_obs == ("grid" in size)
     assert reward.shape == (50, 2) and reward.dtype == jnp.float32
 
 

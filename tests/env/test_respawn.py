@@ -64,7 +64,7 @@ ZERO = jnp.zeros(4)
 
 
 def test_respawn_activates_one_reserve_then_removes_the_completed(env, step, reset):
-    info = env.info
+    info = env.scene_info
     k_slots, n_res = info.max_objects, info.reserve_objects
     assert info.mode == "objects" and n_res >= 1 and k_slots == 6 + n_res
     reserve = np.arange(k_slots) >= k_slots - n_res
@@ -135,7 +135,7 @@ def test_respawn_activates_one_reserve_then_removes_the_completed(env, step, res
 
 
 def test_objects_scanned_counts_past_the_six_placed(env, step, reset):
-    info = env.info
+    info = env.scene_info
     k_slots, n_res = info.max_objects, info.reserve_objects
     reserve = np.arange(k_slots) >= k_slots - n_res
     state = _hover(env, reset(jax.random.PRNGKey(7)))
@@ -171,14 +171,16 @@ def test_objects_scanned_counts_past_the_six_placed(env, step, reset):
 def test_respawn_off_and_sequential_unchanged(env):
     off = ov.make("random", scene="island-small", num_layouts=4, max_steps=T, compute_fan=False,
                   respawn=False)  # fmt: skip
-    assert off.info.max_objects == 6 and off.info.reserve_objects == 0 and not off.respawn_on
+    assert off.scene_info.max_objects == 6 and off.scene_info.reserve_objects == 0
+    assert not off.respawn_on
     # The respawn-off bank is the respawn bank's first 6 slots (tests/scenes/test_bank.py).
     np.testing.assert_array_equal(off.bank.obj_pos, env.bank.obj_pos[:, :6])
 
     # darpa-obj: one goal at a time, the next shown when it is scanned, nothing removed; the
     # episode ends when the third is scanned.
     seq = ov.make("random", scene="darpa-obj", num_layouts=2, max_steps=T, compute_fan=False)
-    assert seq.info.mode == "sequential" and seq.info.reserve_objects == 0 and not seq.respawn_on
+    assert seq.scene_info.mode == "sequential" and seq.scene_info.reserve_objects == 0
+    assert not seq.respawn_on
     step = jax.jit(seq.step)
     state = _hover(seq, jax.jit(seq.reset)(jax.random.PRNGKey(0)))
     assert np.asarray(state.pipeline_state.active).tolist() == [True, False, False]

@@ -16,7 +16,6 @@ forward bonus, the min-speed penalty, R_OCT and R_LIN on each of the 5 physics s
 
 from __future__ import annotations
 
-import copy
 import functools
 import math
 
@@ -50,10 +49,8 @@ class Sim:
         self.agent = self.env.config.agent
         self.reset = jax.jit(self.env.reset)
 
-        def step(rp, state, action):
-            env = copy.copy(self.env)  # the same env with other reward constants (a pytree)
-            env.reward_params = rp
-            return env.step(state, action)
+        def step(rp, state, action):  # the same env with other reward constants (a pytree)
+            return self.env.step(state, action, self.env.default_params.replace(reward=rp))
 
         self._step = jax.jit(step)
 
@@ -120,7 +117,7 @@ def _occ(s: Sim) -> np.ndarray:
 def _capsule_free(s: Sim, pos, margin: float = 0.3) -> bool:
     """No occupied cell within the capsule's bounding box grown by ``margin``."""
     d = s.env.config.drone
-    pitch = s.env.info.pitch
+    pitch = s.env.scene_info.pitch
     half = np.array([d.radius, d.radius, 0.5 * d.height]) + margin
     lo = np.floor((np.asarray(pos) - half) / pitch).astype(int)
     hi = np.floor((np.asarray(pos) + half) / pitch).astype(int) + 1
@@ -132,7 +129,7 @@ def _capsule_free(s: Sim, pos, margin: float = 0.3) -> bool:
 
 def _segment_clear(s: Sim, a, b, slot: int) -> bool:
     """The segment a -> b crosses no occupied cell other than those of object ``slot``."""
-    occ, pitch = _occ(s), s.env.info.pitch
+    occ, pitch = _occ(s), s.env.scene_info.pitch
     for f in np.linspace(0.0, 1.0, 200):
         c = np.floor((np.asarray(a) + f * (np.asarray(b) - np.asarray(a))) / pitch).astype(int)
         m = occ[tuple(c)]
@@ -169,7 +166,7 @@ def object_spot(s: Sim, gap: float):
 
 def wall_spot(s: Sim, gap: float):
     """A free position whose capsule is ``gap`` metres from the inner face of the x = 0 wall."""
-    d, pitch = s.env.config.drone, s.env.info.pitch
+    d, pitch = s.env.config.drone, s.env.scene_info.pitch
     x = pitch + d.radius + gap
     for y in np.arange(4.0, 28.0, 1.0):
         pos = np.array([x, y, 4.0])
@@ -181,8 +178,8 @@ def wall_spot(s: Sim, gap: float):
 def high_spot(s: Sim):
     """A free position more than the grid-sensor radius away from every object voxel."""
     vox = np.asarray(s.env.bank.vox_pos[0])[np.asarray(s.env.bank.vox_valid[0])]
-    radius = s.env.info.sensor_radius
-    top = s.env.info.size[2] - s.env.config.drone.half_height - 1.5
+    radius = s.env.scene_info.sensor_radius
+    top = s.env.scene_info.size[2] - s.env.config.drone.half_height - 1.5
     for x in np.arange(4.0, 28.0, 2.0):
         for y in np.arange(4.0, 28.0, 2.0):
             # Off the 8 m leaf boundaries, so that hovering stays in one leaf.
@@ -201,7 +198,7 @@ def test_first_step_octree_term_is_new_leaves_times_the_profile_scale():
     state = s.reset(jax.random.PRNGKey(0))
     before = np.asarray(state.pipeline_state.octree.leaf)
     assert np.all(before == 0), "a fresh episode knows no leaf"
-    for rp, per_leaf in ((THESIS, 0.01), (UNITY, REPEAT * 0.1 / s.env.info.sensor_radius)):
+    for rp, per_leaf in ((THESIS, 0.01), (UNITY, REPEAT * 0.1 / s.env.scene_info.sensor_radius)):
         out = s.step(state, HOVER, rp)
         after = np.asarray(out.pipeline_state.octree.leaf)
         new = int(np.sum((after != 0) & (before == 0)))
@@ -255,7 +252,7 @@ def test_flying_into_an_object_is_a_terminal_collision(agent):
 
 
 def test_boundary_wall_ends_the_episode_unless_constrained():
-    size = np.asarray(sim(EXPLORER).env.info.size)
+    size = np.asarray(sim(EXPLORER).env.scene_info.size)
     for agent in (EXPLORER, VOXEL):
         s = sim(agent)
         pos = wall_spot(s, gap=0.6)
@@ -472,8 +469,9 @@ def test_oracle_angles_are_signed_left_positive_and_errors_absolute():
         placed = place(s, state, pos, phi - math.radians(turn),
                        vel=(math.cos(drift), math.sin(drift), 0.0))  # fmt: skip
         c = placed.pipeline_state
-        walk, look, dist, along, has, _ = s.env._angles(c)
-        assert bool(has) and float(dist) > 0.0
+        angles = s.env._target_angles(c)
+        walk, look, along = angles.walk, angles.look, angles.speed_to_target
+        assert bool(angles.has_target) and float(angles.dist) > 0.0
         assert math.degrees(float(look)) == pytest.approx(turn, abs=1e-3)
         assert math.degrees(float(walk)) == pytest.approx(-60.0, abs=1e-3)
         assert float(along) == pytest.approx(math.cos(math.radians(60.0)), abs=1e-5)

@@ -167,11 +167,11 @@ def test_metrics_agree_with_a_recomputation(rolled, reference, env):
             len(reference["visited"][e]) * cfg.leaf**3
         )
     f1 = M.f1_score(m["objects_scanned"], m["objects_present"], m["visited_volume_m3"],
-                    float(np.prod(env.info.size)))  # fmt: skip
+                    float(np.prod(env.scene_info.size)))  # fmt: skip
     np.testing.assert_allclose(m["f1"], f1, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(m["f1_thesis"], M.f1_thesis(m["objects_scanned"],
                                m["visited_volume_thesis"]), rtol=1e-5, atol=1e-7)  # fmt: skip
-    pct = M.leaves_visited_pct_thesis(m["leaves_visited"], env.info.size, cfg.leaf)
+    pct = M.leaves_visited_pct_thesis(m["leaves_visited"], env.scene_info.size, cfg.leaf)
     np.testing.assert_allclose(m["leaves_visited_pct_thesis"], pct, rtol=1e-5)
 
 

@@ -61,7 +61,7 @@ def test_every_scene_is_registered_and_made_with_the_agent_keyword(single, vec):
         assert spec.kwargs == {"scene": scene} and spec.vector_entry_point is not None
     assert isinstance(single.unwrapped, OctovoxGymEnv)
     inner = single.unwrapped.octovox
-    assert inner.config.agent.name == AGENT and inner.info.name == "island-small"
+    assert inner.config.agent.name == AGENT and inner.scene_info.name == "island-small"
     assert set(single.observation_space.spaces) == {"state"}  # blind: no grid
     assert isinstance(vec, OctovoxVectorEnv) and vec.num_envs == N
     assert vec.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
@@ -78,7 +78,7 @@ def test_module_prefixed_id_registers_on_the_way():
         "import gymnasium\n"
         "env = gymnasium.make('octovox_jax.env.gym:octovox/island-small-v0', "
         "agent='blind-octree-explorer', num_layouts=4)\n"
-        "print(type(env.unwrapped).__name__, env.unwrapped.octovox.info.name)\n"
+        "print(type(env.unwrapped).__name__, env.unwrapped.octovox.scene_info.name)\n"
     )
     run = {**os.environ, "JAX_PLATFORMS": "cpu"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=run)
