@@ -54,6 +54,7 @@ except ImportError as err:  # pragma: no cover - exercised in a subprocess by th
         "pip install gymnasium (or the package's [test] extra)"
     ) from err
 
+from octovox_jax.api import TRUNCATION, step_report
 from octovox_jax.env.env import OctovoxEnv, make_env
 from octovox_jax.env.wrappers import wrap_for_training
 
@@ -144,7 +145,7 @@ class OctovoxGymEnv(gymnasium.Env):
         self.state = self._step(self.state, a)
         s = self.state
         obs, reward, done, trunc, metrics = jax.device_get(
-            (s.obs, s.reward, s.done, s.info["truncation"], s.metrics)
+            (s.obs, s.reward, s.done, s.info[TRUNCATION], s.metrics)
         )
         truncated = bool(trunc > 0)
         terminated = bool(done > 0) and not truncated
@@ -242,9 +243,9 @@ class OctovoxVectorEnv(VectorEnv):
         if a.shape != self.action_space.shape:
             raise ValueError(f"actions must have shape {self.action_space.shape}, got {a.shape}")
         self.state = self._step(self.state, jnp.asarray(a))
-        s = self.state
+        s, report = self.state, step_report(self.state)
         obs, reward, done, trunc, metrics, final = jax.device_get(
-            (s.obs, s.reward, s.done, s.info["truncation"], s.metrics, s.info["episode_metrics"])
+            (s.obs, s.reward, s.done, report.truncation, s.metrics, report.episode_metrics)
         )
         truncated = np.asarray(trunc) > 0
         terminated = (np.asarray(done) > 0) & ~truncated

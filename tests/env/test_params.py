@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from octovox_jax.env.env import OctovoxEnv, make_config
+from octovox_jax.env.wrappers import AutoResetWrapper
 from octovox_jax.scenes.bank import EMPTY
 from octovox_jax.sensors.scanner import ScannerConfig
 
@@ -53,8 +54,10 @@ def _spot(env: OctovoxEnv) -> tuple[np.ndarray, float]:
 
 
 def _rollout_fn(env: OctovoxEnv, pos: np.ndarray, yaw: float, traces: list):
-    """reset, the drone moved to ``pos`` facing ``yaw``, then STEPS slow decisions; per decision
-    (reward, reward/voxel, reward/min_speed, voxels_scanned, the vector observation)."""
+    """reset, the drone moved to ``pos`` facing ``yaw``, then STEPS slow decisions of the
+    auto-resetting env (the parameters go through the wrapper); per decision (reward,
+    reward/voxel, reward/min_speed, voxels_scanned, the vector observation)."""
+    env = AutoResetWrapper(env)
 
     def run(key, params=None):
         traces.append(1)  # runs once per trace
