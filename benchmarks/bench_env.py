@@ -49,7 +49,7 @@ def bench(agent: str, scene: str, num_envs: int, budget: workloads.Budget, layou
     env_row = workloads.env_steps(wrap_for_training(env), num_envs, budget)
     row = {
         "agent": agent, "scene": scene, "num_envs": num_envs, "respawn": respawn,
-        "object_slots": env.info.max_objects,
+        "object_slots": env.scene_info.max_objects,
         "compile_s": env_row["compile_s"], "env_steps_per_s": env_row["rate_median"],
         "env_steps_per_cpu_s": env_row["rate_per_cpu_s"], "env": env_row,
         # Peak RSS of the process once the env ran (compiles of earlier env counts included),

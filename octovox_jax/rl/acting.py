@@ -12,10 +12,9 @@ collection, the evaluation rollout (``eval.rollout``) and the benchmarks. The pi
 - ``unroll``: ``length`` such steps under ``lax.scan``, one key per step
   (``jax.random.split(key, length)``), with a caller's ``observe`` hook inside the scan (what to
   keep of each step, an accumulator such as a replay buffer);
-- ``auto_reset_info``: the one place that reads what an auto-resetting env reports about the
-  episodes that ended (truncation, the finished episodes' metrics, the pre-reset observation);
-  ``step_stats`` and ``rollout_metrics`` turn that into the trainers' ``episode/*`` and ``env/*``
-  metrics.
+- ``step_stats`` and ``rollout_metrics``: what an auto-resetting env reports about the episodes
+  that ended (``octovox_jax.api.StepReport``) turned into the trainers' ``episode/*`` and
+  ``env/*`` metrics.
 
 Only the Brax env API is assumed (``state.obs``, ``reward``, ``done``, ``metrics``, ``info``); the
 env is batched (leaves ``[B, ...]``) and, for the trainers, auto-resetting.
@@ -34,6 +33,7 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 from flax import struct
 
+from octovox_jax.api import step_report
 from octovox_jax.rl.losses import gaussian_log_prob
 from octovox_jax.rl.storage import as_obs_dict
 
@@ -194,7 +194,7 @@ class Transition:
     """One step of a batch of B envs.
 
     ``next_state`` is the env's state after the step: for an auto-resetting env already the new
-    episode's where one ended (``auto_reset_info`` reads what it reports about the ended one).
+    episode's where one ended (``api.step_report`` reads what it reports about the ended one).
     """
 
     obs: Any  # the observation pytree the policy acted on, leaves [B, ...]
@@ -258,25 +258,6 @@ def unroll(
 
 
 @struct.dataclass
-class EpisodeInfo:
-    """What an auto-resetting env reports with a step about the episodes that ended in it."""
-
-    truncation: jax.Array  # f32[B] 1 where the episode ended at its step limit (with done)
-    metrics: dict  # {name: f32[B]} the finished episode's metrics (valid where done)
-    final_obs: Any  # the pre-reset observation pytree [B, ...], or None if the env gives none
-
-
-def auto_reset_info(state: State) -> EpisodeInfo:
-    """Read the episode-end report of an auto-resetting env's step (the one place that does)."""
-    info = state.info
-    return EpisodeInfo(
-        truncation=info["truncation"],
-        metrics=info["episode_metrics"],
-        final_obs=info.get("final_obs"),
-    )
-
-
-@struct.dataclass
 class StepStats:
     """Per-step reductions over the batch, for ``rollout_metrics``."""
 
@@ -288,7 +269,7 @@ class StepStats:
 def step_stats(state: State) -> StepStats:
     """The reductions of one step's next state that ``rollout_metrics`` needs."""
     done = state.done
-    ep = auto_reset_info(state).metrics
+    ep = step_report(state).episode_metrics
     return StepStats(
         episode_sums={k: jnp.sum(v * done) for k, v in ep.items()},
         episode_count=jnp.sum(done),

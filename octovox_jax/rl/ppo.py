@@ -32,6 +32,7 @@ from flax import struct
 from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
+from octovox_jax.api import step_report
 from octovox_jax.rl import acting
 from octovox_jax.rl.gae import compute_gae, normalize_advantages
 from octovox_jax.rl.icm import ICM, ICMConfig, icm_loss, intrinsic_rewards
@@ -346,7 +347,7 @@ class PPOTrainer:
 
         def observe(carry, tr: acting.Transition):
             nxt = tr.next_state
-            end = acting.auto_reset_info(nxt)
+            end = step_report(nxt)
             final_value = None
             if end.final_obs is not None:
                 # The truncation bootstrap V(s_T) from the env's pre-reset observation.

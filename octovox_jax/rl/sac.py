@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 from flax import struct
 
+from octovox_jax.api import step_report
 from octovox_jax.rl import acting
 from octovox_jax.rl.acting import squashed_sample
 from octovox_jax.rl.networks import NetworkBody, NetworkConfig, dense, example_obs
@@ -271,7 +272,7 @@ class SACTrainer:
                 actions=buf.actions.at[i].set(tr.action),
                 rewards=buf.rewards.at[i].set(nxt.reward),
                 dones=buf.dones.at[i].set(nxt.done),
-                truncations=buf.truncations.at[i].set(acting.auto_reset_info(nxt).truncation),
+                truncations=buf.truncations.at[i].set(step_report(nxt).truncation),
                 head=(i + 1) % cfg.capacity,
                 size=jnp.minimum(buf.size + 1, cfg.capacity),
             )
