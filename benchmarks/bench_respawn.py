@@ -41,8 +41,12 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=10, help="decisions per timed call")
     p.add_argument("--rounds", type=int, default=8)
     p.add_argument("--num-layouts", type=int, default=256)
-    p.add_argument("--respawn", nargs="+", default=["off", "scene"],
-                   help="settings: scene (the descriptor's), off, or N reserve slots")  # fmt: skip
+    p.add_argument(
+        "--respawn",
+        nargs="+",
+        default=["off", "scene"],
+        help="settings: scene (the descriptor's), off, or N reserve slots",
+    )
     args = p.parse_args()
     settings = [None if r == "scene" else False if r == "off" else int(r) for r in args.respawn]
     n, steps = args.num_envs, args.steps
@@ -54,21 +58,42 @@ def main() -> None:
         state = jax.jit(benv.reset)(jax.random.split(jax.random.PRNGKey(0), n))
         t = time.perf_counter()
         state = jax.block_until_ready(roll(state, jax.random.PRNGKey(1)))
-        runs.append({"respawn": r, "K": env.scene_info.max_objects, "roll": roll, "state": state,
-                     "compile_s": time.perf_counter() - t, "wall": [], "cpu": []})  # fmt: skip
+        runs.append(
+            {
+                "respawn": r,
+                "K": env.scene_info.max_objects,
+                "roll": roll,
+                "state": state,
+                "compile_s": time.perf_counter() - t,
+                "wall": [],
+                "cpu": [],
+            }
+        )
     for i in range(args.rounds):
         for run in runs:
             t, c = time.perf_counter(), time.process_time()
             run["state"] = jax.block_until_ready(run["roll"](run["state"], jax.random.PRNGKey(i)))
             run["wall"].append(n * steps / (time.perf_counter() - t))
             run["cpu"].append(n * steps / (time.process_time() - c))
-    out = {"scene": args.scene, "agent": args.agent, "num_envs": n, "steps_per_call": steps,
-           "rounds": args.rounds, "load_avg_end": [round(x, 2) for x in os.getloadavg()],
-           "rows": [{"respawn": run["respawn"], "object_slots": run["K"],
-                     "compile_s": round(run["compile_s"], 1),
-                     "env_steps_per_s_median": round(statistics.median(run["wall"])),
-                     "env_steps_per_cpu_s_median": round(statistics.median(run["cpu"])),
-                     "spread": [round(x) for x in run["wall"]]} for run in runs]}  # fmt: skip
+    out = {
+        "scene": args.scene,
+        "agent": args.agent,
+        "num_envs": n,
+        "steps_per_call": steps,
+        "rounds": args.rounds,
+        "load_avg_end": [round(x, 2) for x in os.getloadavg()],
+        "rows": [
+            {
+                "respawn": run["respawn"],
+                "object_slots": run["K"],
+                "compile_s": round(run["compile_s"], 1),
+                "env_steps_per_s_median": round(statistics.median(run["wall"])),
+                "env_steps_per_cpu_s_median": round(statistics.median(run["cpu"])),
+                "spread": [round(x) for x in run["wall"]],
+            }
+            for run in runs
+        ],
+    }
     print(json.dumps(out, indent=1))
 
 

@@ -56,10 +56,17 @@ def load_bank(scene: str, num_layouts: int, seed: int) -> tuple[SceneBank, str]:
         except Exception as err:  # the builder may be missing or broken; fall back loudly
             print(f"[bench_sensors] no real bank for {scene!r} ({err!r}); using a synthetic one")
     bank = make_synthetic_bank(
-        grid_shape=(160, 160, 20), pitch=1.0, num_layouts=num_layouts, num_stones=40,
-        num_objects=6, stone_size=(2, 6), stone_height=(1, 6), sensor_radius=16.0, seed=seed,
+        grid_shape=(160, 160, 20),
+        pitch=1.0,
+        num_layouts=num_layouts,
+        num_stones=40,
+        num_objects=6,
+        stone_size=(2, 6),
+        stone_height=(1, 6),
+        sensor_radius=16.0,
+        seed=seed,
         name="synthetic-island-large",
-    )  # fmt: skip
+    )
     return bank, "synthetic-island-large"
 
 
@@ -98,8 +105,12 @@ def timed(fn, args, repeats: int) -> dict:
         jax.block_until_ready(compiled(*args))
         runs.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
-    return {"compile_s": compile_s, "run_s": statistics.median(runs), "run_min_s": min(runs),
-            "cpu_s": min(cpus)}  # fmt: skip
+    return {
+        "compile_s": compile_s,
+        "run_s": statistics.median(runs),
+        "run_min_s": min(runs),
+        "cpu_s": min(cpus),
+    }
 
 
 def main() -> None:
@@ -114,9 +125,12 @@ def main() -> None:
     parser.add_argument("--sweep", action="store_true", help="also time ray-caster variants")
     parser.add_argument("--no-scanner", action="store_true")
     parser.add_argument(
-        "--sampling", nargs="+", default=["projected"], choices=["centre", "projected"],
+        "--sampling",
+        nargs="+",
+        default=["projected"],
+        choices=["centre", "projected"],
         help="grid-sensor sampling modes to time (GridSensorConfig.sampling; default: projected)",
-    )  # fmt: skip
+    )
     parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/...)")
     args = parser.parse_args()
 
@@ -135,11 +149,18 @@ def main() -> None:
         f"V={v}, bank {bank_s:.1f} s, accel {accel_s:.1f} s, {jax.devices()}, {cores} cores"
     )
     results = {
-        "scene": scene, "grid_shape": bank.info.grid_shape, "num_layouts": bank.info.num_layouts,
-        "accel_build_s": accel_s, "backend": jax.default_backend(), "device": str(jax.devices()[0]),
-        "machine": platform.machine(), "cpu_count": cores, "jax": jax.__version__,
-        "load_avg": os.getloadavg(), "runs": [],
-    }  # fmt: skip
+        "scene": scene,
+        "grid_shape": bank.info.grid_shape,
+        "num_layouts": bank.info.num_layouts,
+        "accel_build_s": accel_s,
+        "backend": jax.default_backend(),
+        "device": str(jax.devices()[0]),
+        "machine": platform.machine(),
+        "cpu_count": cores,
+        "jax": jax.__version__,
+        "load_avg": os.getloadavg(),
+        "runs": [],
+    }
 
     def record(rec):
         rec["per_s_cpu"] = rec["num_envs"] / (rec["cpu_s"] / cores)  # CPU seconds spread on cores
@@ -183,8 +204,11 @@ def main() -> None:
 
                 return jax.vmap(one)(lay, pos, yaw)
 
-            rec = {"what": "fan", "variant": f"naive_fixed_step_{args.naive_step}m",
-                   "num_envs": n_envs}  # fmt: skip
+            rec = {
+                "what": "fan",
+                "variant": f"naive_fixed_step_{args.naive_step}m",
+                "num_envs": n_envs,
+            }
             rec |= timed(base, (lay, pos, yaw), args.repeats)
             rec["env_fans_per_s"] = n_envs / rec["run_s"]
             record(rec)
@@ -211,9 +235,10 @@ def main() -> None:
                 record(rec)
 
     out = args.out or os.path.join(
-        os.path.dirname(os.path.abspath(__file__)), "results",
+        os.path.dirname(os.path.abspath(__file__)),
+        "results",
         f"sensors_{jax.default_backend()}_{scene}.json",
-    )  # fmt: skip
+    )
     os.makedirs(os.path.dirname(out), exist_ok=True)
     with open(out, "w") as f:
         json.dump(results, f, indent=1)

@@ -72,8 +72,13 @@ def memory_analysis(compiled) -> dict:
         return {}
     if m is None:
         return {}
-    fields = ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes",
-              "alias_size_in_bytes", "generated_code_size_in_bytes")  # fmt: skip
+    fields = (
+        "argument_size_in_bytes",
+        "output_size_in_bytes",
+        "temp_size_in_bytes",
+        "alias_size_in_bytes",
+        "generated_code_size_in_bytes",
+    )
     out = {f.replace("_size_in_bytes", "_gb"): round(getattr(m, f, 0) / 1e9, 3) for f in fields}
     out["total_gb"] = round(
         out["argument_gb"] + out["output_gb"] + out["temp_gb"] - out["alias_gb"], 3
@@ -84,14 +89,22 @@ def memory_analysis(compiled) -> dict:
 def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
     trainer = PPOTrainer(env, cfg)
     hp = PPOHParams().as_arrays()
-    out = {"workload": name, **extra, "num_envs": cfg.num_envs,
-           "rollout_length": cfg.rollout_length, "samples_per_update": cfg.samples_per_update,
-           "minibatch_size": cfg.minibatch_size, "num_epochs": cfg.num_epochs,
-           "hidden_units": cfg.network.hidden_units, "num_layers": cfg.network.num_layers,
-           "vis_encode_type": cfg.network.vis_encode_type, "icm": cfg.use_icm,
-           "image_dtype": cfg.image_dtype,
-           "observation_size": {k: list(v) for k, v in env.observation_size.items()},
-           "updates_per_chunk": args.chunk}  # fmt: skip
+    out = {
+        "workload": name,
+        **extra,
+        "num_envs": cfg.num_envs,
+        "rollout_length": cfg.rollout_length,
+        "samples_per_update": cfg.samples_per_update,
+        "minibatch_size": cfg.minibatch_size,
+        "num_epochs": cfg.num_epochs,
+        "hidden_units": cfg.network.hidden_units,
+        "num_layers": cfg.network.num_layers,
+        "vis_encode_type": cfg.network.vis_encode_type,
+        "icm": cfg.use_icm,
+        "image_dtype": cfg.image_dtype,
+        "observation_size": {k: list(v) for k, v in env.observation_size.items()},
+        "updates_per_chunk": args.chunk,
+    }
     t0 = time.perf_counter()
     runner = jax.block_until_ready(trainer.init_fn(jax.random.PRNGKey(args.seed)))
     out["init_compile_and_run_s"] = round(time.perf_counter() - t0, 2)
@@ -101,8 +114,11 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
     out["chunk_compile_s"] = round(time.perf_counter() - t0, 2)
     out["chunk_compile_cpu_s"] = round(time.process_time() - c0, 2)
     out["memory_analysis"] = memory_analysis(compiled)
-    print(f"{name} B={cfg.num_envs}: compiled in {out['chunk_compile_s']:.1f} s; memory "
-          f"{out['memory_analysis']}", flush=True)  # fmt: skip
+    print(
+        f"{name} B={cfg.num_envs}: compiled in {out['chunk_compile_s']:.1f} s; memory "
+        f"{out['memory_analysis']}",
+        flush=True,
+    )
     if args.memory_only:
         return out
     wall, cpu = [], []
@@ -118,31 +134,42 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
     w, c = float(np.median(wall)), float(np.median(cpu))
     rate = steps / w
     out.update(
-        chunk_wall_s=[round(x, 3) for x in wall], chunk_cpu_s=[round(x, 3) for x in cpu],
-        train_steps_per_s=round(rate, 1), train_steps_per_cpu_s=round(steps / c, 1),
+        chunk_wall_s=[round(x, 3) for x in wall],
+        chunk_cpu_s=[round(x, 3) for x in cpu],
+        train_steps_per_s=round(rate, 1),
+        train_steps_per_cpu_s=round(steps / c, 1),
         peak_rss_gb_after_training=round(peak_rss_gb(), 3),
         last_episode_return=float(np.asarray(metrics["episode/return"])[-1]),
         steps_in_10_min=int(rate * 600),
         thesis_budget_hours=round(THESIS_BUDGET / rate / 3600, 2),
-    )  # fmt: skip
+    )
     if args.env_only:
         out.update(env_only_steps_per_s(env, cfg.num_envs, cfg.rollout_length, args.repeats))
-    print(f"{name:>8} B={cfg.num_envs:6d} T={cfg.rollout_length:3d} icm={cfg.use_icm!s:5} "
-          f"compile {out['chunk_compile_s']:7.1f}s  {rate:>10,.0f} steps/s (per CPU-s "
-          f"{out['train_steps_per_cpu_s']:,.0f})  peak RSS {out['peak_rss_gb_after_training']:.2f}"
-          f" GB  30M steps: {out['thesis_budget_hours']:.2f} h", flush=True)  # fmt: skip
+    print(
+        f"{name:>8} B={cfg.num_envs:6d} T={cfg.rollout_length:3d} icm={cfg.use_icm!s:5} "
+        f"compile {out['chunk_compile_s']:7.1f}s  {rate:>10,.0f} steps/s (per CPU-s "
+        f"{out['train_steps_per_cpu_s']:,.0f})  peak RSS {out['peak_rss_gb_after_training']:.2f}"
+        f" GB  30M steps: {out['thesis_budget_hours']:.2f} h",
+        flush=True,
+    )
     return out
 
 
 def ppo_config(args, num_envs: int, use_icm: bool) -> PPOConfig:
     mb = min(args.minibatch, num_envs * args.rollout)
     return PPOConfig(
-        num_envs=num_envs, rollout_length=args.rollout, minibatch_size=mb,
-        num_epochs=args.epochs, total_steps=THESIS_BUDGET,
-        network=NetworkConfig(hidden_units=args.hidden_units, num_layers=2,
-                              vis_encode_type="simple"),
-        use_icm=use_icm, icm=ICMConfig(), image_dtype=args.image_dtype,
-    )  # fmt: skip
+        num_envs=num_envs,
+        rollout_length=args.rollout,
+        minibatch_size=mb,
+        num_epochs=args.epochs,
+        total_steps=THESIS_BUDGET,
+        network=NetworkConfig(
+            hidden_units=args.hidden_units, num_layers=2, vis_encode_type="simple"
+        ),
+        use_icm=use_icm,
+        icm=ICMConfig(),
+        image_dtype=args.image_dtype,
+    )
 
 
 def main() -> None:

@@ -91,8 +91,9 @@ def exposed_faces(grid: np.ndarray) -> np.ndarray:
 def normal_class(faces: np.ndarray) -> np.ndarray:
     """str[N]: bottom if the -z face is exposed, else top if +z, else side, else edge."""
     side = faces[:, :4].any(1)
-    return np.where(faces[:, 4], "bottom", np.where(faces[:, 5], "top",
-                                                    np.where(side, "side", "edge")))  # fmt: skip
+    return np.where(
+        faces[:, 4], "bottom", np.where(faces[:, 5], "top", np.where(side, "side", "edge"))
+    )
 
 
 def lattice_stats(env, assets: list[int], n_poses: int, seed: int) -> dict[int, np.ndarray]:
@@ -103,9 +104,12 @@ def lattice_stats(env, assets: list[int], n_poses: int, seed: int) -> dict[int, 
     grids = np.asarray(bank.asset_grid)
     origins = np.asarray(bank.asset_origin, np.float64)
     pitches = np.asarray(bank.asset_pitch, np.float64)
-    cfg = vis.VisibilityConfig.make(env.scanner_cfg, env.config.drone,
-                                    min_height=env.config.drone.half_height,
-                                    world_pitch=float(bank.info.pitch))  # fmt: skip
+    cfg = vis.VisibilityConfig.make(
+        env.scanner_cfg,
+        env.config.drone,
+        min_height=env.config.drone.half_height,
+        world_pitch=float(bank.info.pitch),
+    )
     prober = vis.Prober(grids, origins, pitches, cfg)
     rng = np.random.default_rng(seed)
     out = {}
@@ -153,8 +157,13 @@ def summarize(values: np.ndarray) -> dict:
     if len(v) == 0:
         return {"n": 0}
     q = np.percentile(v, [10, 50, 90])
-    return {"n": int(len(v)), "mean": round(float(v.mean()), 4), "p10": round(float(q[0]), 4),
-            "median": round(float(q[1]), 4), "p90": round(float(q[2]), 4)}  # fmt: skip
+    return {
+        "n": int(len(v)),
+        "mean": round(float(v.mean()), 4),
+        "p10": round(float(q[0]), 4),
+        "median": round(float(q[1]), 4),
+        "p90": round(float(q[2]), 4),
+    }
 
 
 def main() -> None:
@@ -177,9 +186,14 @@ def main() -> None:
     args = ap.parse_args()
 
     t0 = time.time()
-    env = ov.make("random", scene=args.scene, num_layouts=args.num_layouts,
-                  max_steps=args.decisions, compute_fan=False,
-                  voxel_set=args.voxel_set)  # fmt: skip
+    env = ov.make(
+        "random",
+        scene=args.scene,
+        num_layouts=args.num_layouts,
+        max_steps=args.decisions,
+        compute_fan=False,
+        voxel_set=args.voxel_set,
+    )
     t_env = time.time() - t0
     core, done, first = rollout(env, args.envs, args.decisions, args.policy, args.seed)
     t_roll = time.time() - t0 - t_env
@@ -196,8 +210,12 @@ def main() -> None:
     worked = present & (frac >= args.touched)
     grids = np.asarray(bank.asset_grid)
     faces = {a: exposed_faces(grids[a]) for a in np.unique(obj_asset[present])}
-    local_z = {a: vis._centres(grids[a], np.asarray(bank.asset_origin[a], np.float64),
-                               float(bank.asset_pitch[a]))[:, 2] for a in faces}  # fmt: skip
+    local_z = {
+        a: vis._centres(
+            grids[a], np.asarray(bank.asset_origin[a], np.float64), float(bank.asset_pitch[a])
+        )[:, 2]
+        for a in faces
+    }
     lat = lattice_stats(env, [int(a) for a in faces], args.poses, args.seed)
 
     rows = {"all": [], "left": []}  # per voxel: (class, z, share, zmax, dhmax, zmin, d_obst)
@@ -238,7 +256,7 @@ def main() -> None:
             "n": len(rs),
             "normal": {
                 c: round(float(np.mean(cls == c)), 4) for c in ("bottom", "top", "side", "edge")
-            },  # fmt: skip
+            },
             "height_m": summarize(num[:, 0]),
             "height_below_0.5m": round(float(np.mean(num[:, 0] < 0.5)), 4),
             "pose_share": summarize(np.nan_to_num(share, nan=0.0)),
@@ -256,23 +274,30 @@ def main() -> None:
         sel = present & (obj_asset == a)
         left = count & ~core.scanned
         per_asset[names[int(a)]] = {
-            "present": int(sel.sum()), "counted_voxels": int(n_cnt[sel][0]),
+            "present": int(sel.sum()),
+            "counted_voxels": int(n_cnt[sel][0]),
             "completed": int((frac[sel] >= 1.0).sum()),
             "at_90pct": int((frac[sel] >= 0.9).sum()),
             "mean_fraction": round(float(frac[sel].mean()), 4),
             "left_voxels_worked_on": int(left[sel & worked].sum()),
-        }  # fmt: skip
+        }
     tim = np.array(timing, float).reshape(-1, 2)
     result = {
-        "scene": args.scene, "policy": args.policy, "envs": args.envs,
-        "num_layouts": args.num_layouts, "decisions": args.decisions,
-        "voxel_set": args.voxel_set, "touched": args.touched, "poses": args.poses,
+        "scene": args.scene,
+        "policy": args.policy,
+        "envs": args.envs,
+        "num_layouts": args.num_layouts,
+        "decisions": args.decisions,
+        "voxel_set": args.voxel_set,
+        "touched": args.touched,
+        "poses": args.poses,
         "objects_present": int(present.sum()),
         "objects_completed_env": int((np.asarray(core.done_objects) & present).sum()),
         "completed_at_threshold": {str(p): int(np.sum(v)) for p, v in thresholds.items()},
         "objects_worked_on": int(worked.sum()),
-        "envs_ended_before_limit": int(np.sum((np.asarray(done) > 0)
-                                              & (np.asarray(core.steps) < args.decisions))),
+        "envs_ended_before_limit": int(
+            np.sum((np.asarray(done) > 0) & (np.asarray(core.steps) < args.decisions))
+        ),
         "counted_voxels_per_object": summarize(n_cnt[present]),
         "scanned_fraction_worked_on": summarize(frac[worked]),
         "per_asset": per_asset,
@@ -283,11 +308,15 @@ def main() -> None:
             "first_to_90pct": summarize(tim[:, 0]) if len(tim) else {"n": 0},
             "90_to_100pct": summarize(tim[:, 1]) if len(tim) else {"n": 0},
             "last10_share_of_time": summarize(tim[:, 1] / np.maximum(tim.sum(1), 1))
-            if len(tim) else {"n": 0},
+            if len(tim)
+            else {"n": 0},
         },
-        "seconds": {"env": round(t_env, 1), "rollout": round(t_roll, 1),
-                    "total": round(time.time() - t0, 1)},
-    }  # fmt: skip
+        "seconds": {
+            "env": round(t_env, 1),
+            "rollout": round(t_roll, 1),
+            "total": round(time.time() - t0, 1),
+        },
+    }
     print(json.dumps(result, indent=1))
     out = (
         Path(args.out)

@@ -90,9 +90,21 @@ def plan_from_args(args: argparse.Namespace, backend: str):
 
     plan = default_plan(backend, args.quick)
     repl = {}
-    for name in ("scene", "num_layouts", "subsystem_envs", "subsystem_agent", "train_envs",
-                 "brax_agent", "rollout", "minibatch", "repeats", "train_repeats", "target_s",
-                 "seed", "max_minutes"):  # fmt: skip
+    for name in (
+        "scene",
+        "num_layouts",
+        "subsystem_envs",
+        "subsystem_agent",
+        "train_envs",
+        "brax_agent",
+        "rollout",
+        "minibatch",
+        "repeats",
+        "train_repeats",
+        "target_s",
+        "seed",
+        "max_minutes",
+    ):
         value = getattr(args, name)
         if value is not None:
             repl[name] = value
@@ -138,8 +150,11 @@ def main(argv: list[str] | None = None) -> int:
         out = _incomplete_result(host, suffix)
     if out is None:
         out = RESULTS / f"{host}-{date}{suffix}.json"
-    print(f"octovox benchmark suite, {plan.mode} plan on {jax.default_backend()} "
-          f"({jax.devices()[0].device_kind}): {plan}", flush=True)  # fmt: skip
+    print(
+        f"octovox benchmark suite, {plan.mode} plan on {jax.default_backend()} "
+        f"({jax.devices()[0].device_kind}): {plan}",
+        flush=True,
+    )
     suite = Suite(plan, out=out, log=lambda s: print(s, flush=True), resume=args.resume)
     result = suite.run()
     print(f"saved {out} ({result['total_s'] / 60:.1f} min)")
@@ -148,12 +163,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rendered {README} and {out.with_suffix('.png').name}")
     missing = suite.missing()
     if missing:
-        print(f"incomplete: {len(missing)} measurement(s) skipped by --max-minutes; run the same "
-              "command with --resume to measure them")  # fmt: skip
+        print(
+            f"incomplete: {len(missing)} measurement(s) skipped by --max-minutes; run the same "
+            "command with --resume to measure them"
+        )
         return 3
     print("complete: every measurement of the plan is in the result")
-    errors = [r for s in ("env", "ceiling", "subsystems", "ppo", "brax") for r in result[s]
-              if "error" in r]  # fmt: skip
+    errors = [
+        r
+        for s in ("env", "ceiling", "subsystems", "ppo", "brax")
+        for r in result[s]
+        if "error" in r
+    ]
     return 1 if errors else 0
 
 

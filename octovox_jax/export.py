@@ -92,23 +92,31 @@ def observation_layout(run, observation_size: dict, stack: int) -> dict:
                 raise ExportError(
                     f"run {run.path}: state has {shape}, agent {run.agent} gives {stack} x {per}"
                 )
-            parts = [{"name": p, "offset": s.start, "size": s.stop - s.start}
-                     for p, s in layout.slices().items()]  # fmt: skip
+            parts = [
+                {"name": p, "offset": s.start, "size": s.stop - s.start}
+                for p, s in layout.slices().items()
+            ]
             inputs[key] = {
-                "shape": ["N", *shape], "dtype": "float32",
-                "stack": stack, "per_decision": per, "parts": parts,
+                "shape": ["N", *shape],
+                "dtype": "float32",
+                "stack": stack,
+                "per_decision": per,
+                "parts": parts,
                 "order": "the last `stack` decisions' vectors, oldest first: element s * "
-                         "per_decision + offset + i is part i of decision s",
-            }  # fmt: skip
+                "per_decision + offset + i is part i of decision s",
+            }
         elif len(shape) == 3:
             inputs[key] = {
-                "shape": ["N", *shape], "dtype": "float32", "layout": "NHWC",
+                "shape": ["N", *shape],
+                "dtype": "float32",
+                "layout": "NHWC",
                 "rows": "latitude, northernmost (up) first",
                 "columns": "longitude, leftmost first (straight ahead at the centre)",
-                "channels": list(CHANNELS), "range": [0.0, 1.0],
+                "channels": list(CHANNELS),
+                "range": [0.0, 1.0],
                 "coding": "boundary, obstacle: distance coded (near 1, far 0); "
-                          "voxel, object: 1 where the cell sees an unscanned voxel / an object",
-            }  # fmt: skip
+                "voxel, object: 1 where the cell sees an unscanned voxel / an object",
+            }
         else:
             inputs[key] = {"shape": ["N", *shape], "dtype": "float32"}
     return {
@@ -119,7 +127,7 @@ def observation_layout(run, observation_size: dict, stack: int) -> dict:
             "vertical, yaw",
             "log_std": "f32[N, 4] log standard deviation (sample mean + exp(log_std) * noise, "
             "then squash as `action` does)",
-        },  # fmt: skip
+        },
         "source": "octovox_jax/env/observations.py (parts), sensors/grid_sensor.py (grid)",
     }
 
@@ -175,8 +183,9 @@ class _Graph:
                 pads[axis], pads[axis + 2] = total // 2, total - total // 2
         w = self.const(f"{hint}_kernel", kernel.transpose(3, 2, 0, 1))  # OIHW
         b = self.const(f"{hint}_bias", np.asarray(p["bias"]))
-        y = self.op("Conv", [x, w, b], hint, kernel_shape=[k, k], strides=[stride, stride],
-                    pads=pads)  # fmt: skip
+        y = self.op(
+            "Conv", [x, w, b], hint, kernel_shape=[k, k], strides=[stride, stride], pads=pads
+        )
         out = tuple((s + pads[a] + pads[a + 2] - k) // stride + 1 for a, s in enumerate(size))
         return y, out
 
@@ -203,8 +212,9 @@ def _visual_encoder(g: _Graph, x: str, p: dict, kind: str, size: tuple[int, int]
         return g.leaky(g.dense(g.flatten_nhwc(x), p["Dense_0"], "enc_dense"))
     if kind == "resnet":
         stacks = sorted(k for k in p if k.startswith("Conv_"))
-        blocks = sorted((k for k in p if k.startswith("_ResNetBlock_")),
-                        key=lambda k: int(k.rsplit("_", 1)[1]))  # fmt: skip
+        blocks = sorted(
+            (k for k in p if k.startswith("_ResNetBlock_")), key=lambda k: int(k.rsplit("_", 1)[1])
+        )
         per_stack = len(blocks) // max(len(stacks), 1)
         for i, name in enumerate(sorted(stacks, key=lambda k: int(k.rsplit("_", 1)[1]))):
             x, size = g.conv(x, p[name], 1, True, size, f"enc_stack{i}")
@@ -220,9 +230,15 @@ def _visual_encoder(g: _Graph, x: str, p: dict, kind: str, size: tuple[int, int]
     raise ExportError(f"unknown visual encoder {kind!r}")
 
 
-def build_model(actor_params: dict, observation_size: dict, network, algorithm: str,
-                action_clip: float = 3.0, log_std_range=(-20.0, 2.0),
-                metadata: dict | None = None):  # fmt: skip
+def build_model(
+    actor_params: dict,
+    observation_size: dict,
+    network,
+    algorithm: str,
+    action_clip: float = 3.0,
+    log_std_range=(-20.0, 2.0),
+    metadata: dict | None = None,
+):
     """The actor as an ``onnx.ModelProto`` (see the module docstring).
 
     Args:
@@ -278,14 +294,17 @@ def build_model(actor_params: dict, observation_size: dict, network, algorithm: 
         g.nodes.append(helper.make_node("Identity", [src], [name]))
     a = int(np.shape(actor_params["mu"]["bias"])[0])
     outputs = [helper.make_tensor_value_info(n, TensorProto.FLOAT, ["N", a]) for n in OUTPUTS]
-    graph = helper.make_graph(g.nodes, f"octovox_{algorithm}_actor", inputs, outputs,
-                              initializer=g.initializers)  # fmt: skip
+    graph = helper.make_graph(
+        g.nodes, f"octovox_{algorithm}_actor", inputs, outputs, initializer=g.initializers
+    )
     model = helper.make_model(
-        graph, opset_imports=[helper.make_opsetid("", OPSET)], ir_version=IR_VERSION,
+        graph,
+        opset_imports=[helper.make_opsetid("", OPSET)],
+        ir_version=IR_VERSION,
         producer_name="octovox_jax",
         doc_string=f"octovox_jax {algorithm.upper()} policy: see metadata_props "
-                   f"observation_layout for the inputs",
-    )  # fmt: skip
+        f"observation_layout for the inputs",
+    )
     for k, v in (metadata or {}).items():
         entry = model.metadata_props.add()
         entry.key, entry.value = k, v if isinstance(v, str) else json.dumps(v)
@@ -345,10 +364,16 @@ def export_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     layout = observation_layout(run, obs_size, _stack(run, config))
     log_range = _sac_log_std_range(config) if algorithm == "sac" else (-20.0, 2.0)
     meta = {
-        "observation_layout": layout, "algorithm": algorithm, "agent": run.agent,
-        "scene": run.scene, "env_overrides": run.env_overrides, "network": asdict(run.network),
-        "step": run.step, "checkpoint": run.checkpoint.name, "opset": OPSET,
-    }  # fmt: skip
+        "observation_layout": layout,
+        "algorithm": algorithm,
+        "agent": run.agent,
+        "scene": run.scene,
+        "env_overrides": run.env_overrides,
+        "network": asdict(run.network),
+        "step": run.step,
+        "checkpoint": run.checkpoint.name,
+        "opset": OPSET,
+    }
     if algorithm == "ppo":
         meta["action_clip"] = run.action_clip
     model = build_model(

@@ -103,11 +103,14 @@ def _env_tables(res: dict) -> list[str]:
     ceiling = {r["num_envs"]: r for r in res.get("ceiling", [])}
     cell = {(r["agent"], r["num_envs"]): r for r in rows}
     head = ["env steps/s (median [min–max])"] + [f"{n:,} envs" for n in counts]
-    body = [[f"`{a}`"] + [_rate(cell[(a, n)]) if (a, n) in cell else "" for n in counts]
-            for a in agents]  # fmt: skip
+    body = [
+        [f"`{a}`"] + [_rate(cell[(a, n)]) if (a, n) in cell else "" for n in counts] for a in agents
+    ]
     if ceiling:
-        body.append(["bare MJX drone (physics ceiling)"]
-                    + [_rate(ceiling[n]) if n in ceiling else "" for n in counts])  # fmt: skip
+        body.append(
+            ["bare MJX drone (physics ceiling)"]
+            + [_rate(ceiling[n]) if n in ceiling else "" for n in counts]
+        )
     out = _table(head, body)
     ratios = res.get("derived", {}).get("env_vs_ceiling", {})
     if ratios:
@@ -115,8 +118,12 @@ def _env_tables(res: dict) -> list[str]:
         share = lambda a, n: f"{100 * ratios[a][str(n)]:.1f} %" if str(n) in ratios[a] else ""
         body = [[f"`{a}`"] + [share(a, n) for n in counts] for a in agents if a in ratios]
         out += _table(["agent"] + [f"{n:,}" for n in counts], body)
-    out += ["", "Compile seconds (lower + compile of the stepping program), CPU-time rate "
-            "(env steps per process CPU second, all threads) and memory:", ""]  # fmt: skip
+    out += [
+        "",
+        "Compile seconds (lower + compile of the stepping program), CPU-time rate "
+        "(env steps per process CPU second, all threads) and memory:",
+        "",
+    ]
     mem_rows = []
     for a in agents:
         for n in counts:
@@ -126,14 +133,33 @@ def _env_tables(res: dict) -> list[str]:
             pm = r.get("program_memory") or {}
             mem = r.get("memory", {})
             dev = (mem.get("devices") or [{}])[0]
-            mem_rows.append([
-                f"`{a}`", f"{n:,}", _n(r["compile_s"], 1), _n(r["rate_per_cpu_s"]),
-                f"{r.get('spread_pct', '–')} %", _n(r.get("state_mib"), 1),
-                _n(pm.get("temp_mib"), 1), _n(mem.get("rss_peak_mib")),
-                _n(dev.get("peak_mib")) if dev else "–",
-            ])  # fmt: skip
-    out += _table(["agent", "envs", "compile s", "steps/CPU-s", "IQR / median", "state MiB",
-                   "XLA temp MiB", "peak RSS MiB", "device peak MiB"], mem_rows)  # fmt: skip
+            mem_rows.append(
+                [
+                    f"`{a}`",
+                    f"{n:,}",
+                    _n(r["compile_s"], 1),
+                    _n(r["rate_per_cpu_s"]),
+                    f"{r.get('spread_pct', '–')} %",
+                    _n(r.get("state_mib"), 1),
+                    _n(pm.get("temp_mib"), 1),
+                    _n(mem.get("rss_peak_mib")),
+                    _n(dev.get("peak_mib")) if dev else "–",
+                ]
+            )
+    out += _table(
+        [
+            "agent",
+            "envs",
+            "compile s",
+            "steps/CPU-s",
+            "IQR / median",
+            "state MiB",
+            "XLA temp MiB",
+            "peak RSS MiB",
+            "device peak MiB",
+        ],
+        mem_rows,
+    )
     return out
 
 
@@ -153,31 +179,61 @@ def _subsystem_table(res: dict) -> list[str]:
     on_cpu = res["machine"]["backend"] == "cpu"
     key = "rate_per_cpu_s" if on_cpu else "rate_median"
     basis = "CPU" if on_cpu else "wall"
-    full = next((r for r in res.get("env", []) if r.get("agent") == agent
-                 and r.get("num_envs") == n and r.get(key)), None)  # fmt: skip
+    full = next(
+        (
+            r
+            for r in res.get("env", [])
+            if r.get("agent") == agent and r.get("num_envs") == n and r.get(key)
+        ),
+        None,
+    )
     full_us = 1e6 / full[key] if full else None
     body, total = [], 0.0
     for r in rows:
         us = 1e6 / r[key] if r.get(key) else None
         total += us or 0.0
         share = f"{100 * us / full_us:.0f} %" if (us and full_us) else "–"
-        body.append([r["subsystem"], r["includes"], _rate(r), _n(us, 1), share,
-                     _n(r.get("compile_s"), 1)])  # fmt: skip
+        body.append(
+            [r["subsystem"], r["includes"], _rate(r), _n(us, 1), share, _n(r.get("compile_s"), 1)]
+        )
     if full_us:
-        body.append(["whole decision", f"`{agent}` env step (auto-reset, observations, "
-                     "rewards)", _rate(full), _n(full_us, 1), "100 %",
-                     _n(full.get("compile_s"), 1)])  # fmt: skip
+        body.append(
+            [
+                "whole decision",
+                f"`{agent}` env step (auto-reset, observations, rewards)",
+                _rate(full),
+                _n(full_us, 1),
+                "100 %",
+                _n(full.get("compile_s"), 1),
+            ]
+        )
         rest = full_us - total
-        body.append(["rest", "the decision minus the parts timed alone", "", _n(rest, 1),
-                     f"{100 * rest / full_us:.0f} %", ""])  # fmt: skip
-    head = ["part", "what", f"env-decisions/s at {n:,} envs (wall)",
-            f"{basis} µs per env-decision", f"share of a decision ({basis})",
-            "compile s"]  # fmt: skip
+        body.append(
+            [
+                "rest",
+                "the decision minus the parts timed alone",
+                "",
+                _n(rest, 1),
+                f"{100 * rest / full_us:.0f} %",
+                "",
+            ]
+        )
+    head = [
+        "part",
+        "what",
+        f"env-decisions/s at {n:,} envs (wall)",
+        f"{basis} µs per env-decision",
+        f"share of a decision ({basis})",
+        "compile s",
+    ]
     out = _table(head, body)
     if on_cpu:
-        out += ["", "CPU µs are process CPU time summed over XLA's threads. A negative rest means "
-                "the parts cost more alone than fused into the decision (each alone also writes "
-                "its whole output)."]  # fmt: skip
+        out += [
+            "",
+            "CPU µs are process CPU time summed over XLA's threads. A negative rest means "
+            "the parts cost more alone than fused into the decision (each alone also writes "
+            "its whole output).",
+        ]
     return out
 
 
@@ -187,25 +243,62 @@ def _training_table(res: dict) -> list[str]:
     unity = res.get("unity_baseline", {})
     d = res.get("derived", {})
     vs_unity = d.get("vs_unity", {})
-    body = [["Unity ML-Agents PPO (thesis, i7-8700K)", "thesis agents", "1",
-             _n(unity.get("steps_per_s"), 1), "–", "1.0 x", "–"]]  # fmt: skip
+    body = [
+        [
+            "Unity ML-Agents PPO (thesis, i7-8700K)",
+            "thesis agents",
+            "1",
+            _n(unity.get("steps_per_s"), 1),
+            "–",
+            "1.0 x",
+            "–",
+        ]
+    ]
     for r in res.get("brax", []):
         x = vs_unity.get(f"brax:{r['agent']}")
         one = "1.00" if r.get("rate_median") else "–"
-        body.append([f"Brax PPO (`{r.get('trainer', 'brax')}`)", f"`{r['agent']}`",
-                     _n(r.get("num_envs")), _rate(r), _n(r.get("compile_s"), 1),
-                     f"{x:,} x" if x else "–", one])  # fmt: skip
+        body.append(
+            [
+                f"Brax PPO (`{r.get('trainer', 'brax')}`)",
+                f"`{r['agent']}`",
+                _n(r.get("num_envs")),
+                _rate(r),
+                _n(r.get("compile_s"), 1),
+                f"{x:,} x" if x else "–",
+                one,
+            ]
+        )
     for r in res.get("ppo", []):
         ratio = d.get("ours_vs_brax", {}).get(r["agent"])
         x = vs_unity.get(f"ours:{r['agent']}")
         icm = " + ICM" if r.get("icm") else ""
-        body.append([f"ours (`{r.get('trainer', 'octovox_jax.rl.ppo')}`{icm})", f"`{r['agent']}`",
-                     _n(r.get("num_envs")), _rate(r), _n(r.get("compile_s"), 1),
-                     f"{x:,} x" if x else "–", f"{ratio:.2f}" if ratio else "–"])  # fmt: skip
-    settings = next((r.get("settings") for r in res.get("ppo", []) + res.get("brax", [])
-                     if r.get("settings")), None)  # fmt: skip
-    out = _table(["trainer", "agent", "envs", "training env steps/s (median [min–max])",
-                  "compile s", "vs Unity", "vs Brax PPO"], body)  # fmt: skip
+        body.append(
+            [
+                f"ours (`{r.get('trainer', 'octovox_jax.rl.ppo')}`{icm})",
+                f"`{r['agent']}`",
+                _n(r.get("num_envs")),
+                _rate(r),
+                _n(r.get("compile_s"), 1),
+                f"{x:,} x" if x else "–",
+                f"{ratio:.2f}" if ratio else "–",
+            ]
+        )
+    settings = next(
+        (r.get("settings") for r in res.get("ppo", []) + res.get("brax", []) if r.get("settings")),
+        None,
+    )
+    out = _table(
+        [
+            "trainer",
+            "agent",
+            "envs",
+            "training env steps/s (median [min–max])",
+            "compile s",
+            "vs Unity",
+            "vs Brax PPO",
+        ],
+        body,
+    )
     if settings:
         s = settings
         out += [
@@ -220,17 +313,24 @@ def _training_table(res: dict) -> list[str]:
 def render_result(path: Path, res: dict) -> list[str]:
     """The README section of one result."""
     p = res.get("plan", {})
-    lines = [f"### `{path.stem}` ({res['mode']})", "",
-             _machine_line(res) + ".", "",
-             f"Scene `{p.get('scene')}`, {p.get('num_layouts') or 'default'} layouts; "
-             f"{p.get('repeats')} timed calls per figure (training: {p.get('train_repeats')}); "
-             f"file [`results/{path.name}`](results/{path.name}).", ""]  # fmt: skip
+    lines = [
+        f"### `{path.stem}` ({res['mode']})",
+        "",
+        _machine_line(res) + ".",
+        "",
+        f"Scene `{p.get('scene')}`, {p.get('num_layouts') or 'default'} layouts; "
+        f"{p.get('repeats')} timed calls per figure (training: {p.get('train_repeats')}); "
+        f"file [`results/{path.name}`](results/{path.name}).",
+        "",
+    ]
     png = path.with_suffix(".png")
     if png.exists():
         lines += [f"![env steps/s against env count](results/{png.name})", ""]
-    for title, part in (("Env steps per second", _env_tables(res)),
-                        ("Where the time of one decision goes", _subsystem_table(res)),
-                        ("Training", _training_table(res))):  # fmt: skip
+    for title, part in (
+        ("Env steps per second", _env_tables(res)),
+        ("Where the time of one decision goes", _subsystem_table(res)),
+        ("Training", _training_table(res)),
+    ):
         if part:
             lines += [f"#### {title}", "", *part, ""]
     return lines
@@ -246,8 +346,12 @@ def summary_table(results: list[tuple[Path, dict]]) -> list[str]:
 
     def trained(rows: list[dict]) -> str:
         done = [r for r in rows if r.get("rate_median")]
-        return "<br>".join(f"{_n(r['rate_median'])} (`{r['agent']}` @ {r['num_envs']:,})"
-                           for r in done) or "–"  # fmt: skip
+        return (
+            "<br>".join(
+                f"{_n(r['rate_median'])} (`{r['agent']}` @ {r['num_envs']:,})" for r in done
+            )
+            or "–"
+        )
 
     body = []
     for path, res in results:
@@ -256,13 +360,21 @@ def summary_table(results: list[tuple[Path, dict]]) -> list[str]:
         ratios = d.get("ours_vs_brax", {})
         body.append(
             [f"`{path.stem}`", res["mode"]]
-            + [f"{_n(best[a]['rate_median'])} @ {best[a]['num_envs']:,}" if a in best else "–"
-               for a in agents]
-            + [trained(res.get("ppo", [])), trained(res.get("brax", [])),
-               ", ".join(f"{v:.2f}" for v in ratios.values()) or "–"]
-        )  # fmt: skip
-    head = (["result", "mode"] + [f"`{a}` best env steps/s" for a in agents]
-            + ["our PPO training steps/s", "Brax PPO training steps/s", "ours / Brax"])  # fmt: skip
+            + [
+                f"{_n(best[a]['rate_median'])} @ {best[a]['num_envs']:,}" if a in best else "–"
+                for a in agents
+            ]
+            + [
+                trained(res.get("ppo", [])),
+                trained(res.get("brax", [])),
+                ", ".join(f"{v:.2f}" for v in ratios.values()) or "–",
+            ]
+        )
+    head = (
+        ["result", "mode"]
+        + [f"`{a}` best env steps/s" for a in agents]
+        + ["our PPO training steps/s", "Brax PPO training steps/s", "ours / Brax"]
+    )
     return _table(head, body)
 
 
@@ -284,23 +396,43 @@ def plot_result(res: dict, png: Path) -> Path | None:
         rs = sorted((r for r in rows if r["agent"] == a), key=lambda r: r["num_envs"])
         x = [r["num_envs"] for r in rs]
         y = [r["rate_median"] for r in rs]
-        err = [[r["rate_median"] - r["rate_min"] for r in rs],
-               [r["rate_max"] - r["rate_median"] for r in rs]]  # fmt: skip
+        err = [
+            [r["rate_median"] - r["rate_min"] for r in rs],
+            [r["rate_max"] - r["rate_median"] for r in rs],
+        ]
         line = ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=f"env: {a}")
         if res["machine"]["backend"] == "cpu" and all(r.get("rate_per_cpu_s") for r in rs):
-            ax.plot(x, [r["rate_per_cpu_s"] for r in rs], linestyle=":", marker=".",
-                    color=line[0].get_color(), alpha=0.7,
-                    label=f"env: {a}, per CPU-second")  # fmt: skip
-    ceil = sorted((r for r in res.get("ceiling", []) if r.get("rate_median")),
-                  key=lambda r: r["num_envs"])  # fmt: skip
+            ax.plot(
+                x,
+                [r["rate_per_cpu_s"] for r in rs],
+                linestyle=":",
+                marker=".",
+                color=line[0].get_color(),
+                alpha=0.7,
+                label=f"env: {a}, per CPU-second",
+            )
+    ceil = sorted(
+        (r for r in res.get("ceiling", []) if r.get("rate_median")), key=lambda r: r["num_envs"]
+    )
     if ceil:
-        ax.plot([r["num_envs"] for r in ceil], [r["rate_median"] for r in ceil], "k--",
-                marker="s", label="bare MJX drone (physics ceiling)")  # fmt: skip
+        ax.plot(
+            [r["num_envs"] for r in ceil],
+            [r["rate_median"] for r in ceil],
+            "k--",
+            marker="s",
+            label="bare MJX drone (physics ceiling)",
+        )
     for r in res.get("ppo", []) + res.get("brax", []):
         if r.get("rate_median"):
             who = "Brax PPO" if "brax" in r.get("trainer", "") else "our PPO"
-            ax.plot([r["num_envs"]], [r["rate_median"]], marker="*", markersize=12,
-                    linestyle="none", label=f"{who} training: {r['agent']}")  # fmt: skip
+            ax.plot(
+                [r["num_envs"]],
+                [r["rate_median"]],
+                marker="*",
+                markersize=12,
+                linestyle="none",
+                label=f"{who} training: {r['agent']}",
+            )
     unity = res.get("unity_baseline", {}).get("steps_per_s")
     if unity:
         ax.axhline(unity, color="grey", linestyle=":", label="Unity ML-Agents PPO (thesis)")
@@ -315,8 +447,10 @@ def plot_result(res: dict, png: Path) -> Path | None:
     ax.set_ylabel("env steps (decisions) per second")
     m = res["machine"]
     dev = m["device_kind"] if m["backend"] != "cpu" else f"{m['cpu_affinity']}-core CPU"
-    ax.set_title(f"octovox_jax on {res['plan'].get('scene')}: {dev} ({res['mode']}, "
-                 f"{m['date'][:10]})", fontsize=10)  # fmt: skip
+    ax.set_title(
+        f"octovox_jax on {res['plan'].get('scene')}: {dev} ({res['mode']}, {m['date'][:10]})",
+        fontsize=10,
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, loc="best")
     fig.tight_layout()

@@ -93,16 +93,37 @@ def default_plan(platform: str, quick: bool = False) -> Plan:
     """
     if platform == "cpu":
         if quick:
-            return Plan(mode="quick", num_envs=(256,), subsystem_envs=256, train_envs=64,
-                        train_agents=("blind-agent-voxel",),
-                        repeats=3, train_repeats=3, target_s=0.5)  # fmt: skip
+            return Plan(
+                mode="quick",
+                num_envs=(256,),
+                subsystem_envs=256,
+                train_envs=64,
+                train_agents=("blind-agent-voxel",),
+                repeats=3,
+                train_repeats=3,
+                target_s=0.5,
+            )
         return Plan(mode="full")
     if quick:
-        return Plan(mode="quick", num_envs=(4096,), subsystem_envs=4096, train_envs=1024,
-                    train_agents=("blind-agent-voxel",), repeats=3, train_repeats=3,
-                    target_s=0.2)  # fmt: skip
-    return Plan(mode="full", num_envs=(2048, 8192, 32768), subsystem_envs=8192, train_envs=2048,
-                repeats=5, train_repeats=3, target_s=0.3)  # fmt: skip
+        return Plan(
+            mode="quick",
+            num_envs=(4096,),
+            subsystem_envs=4096,
+            train_envs=1024,
+            train_agents=("blind-agent-voxel",),
+            repeats=3,
+            train_repeats=3,
+            target_s=0.2,
+        )
+    return Plan(
+        mode="full",
+        num_envs=(2048, 8192, 32768),
+        subsystem_envs=8192,
+        train_envs=2048,
+        repeats=5,
+        train_repeats=3,
+        target_s=0.3,
+    )
 
 
 class _Clock:
@@ -133,8 +154,13 @@ class Suite:
         ValueError: ``resume`` onto a result of another plan, machine or suite version.
     """
 
-    def __init__(self, plan: Plan, out: Path | None = None, log: Callable[[str], None] = print,
-                 resume: bool = False):  # fmt: skip
+    def __init__(
+        self,
+        plan: Plan,
+        out: Path | None = None,
+        log: Callable[[str], None] = print,
+        resume: bool = False,
+    ):
         self.plan = plan
         self.out = out
         self.log = log
@@ -171,8 +197,10 @@ class Suite:
         if old.get("suite") != SCHEMA or json.loads(json.dumps(mine)) != theirs:
             raise ValueError(f"{self.out} holds another plan or suite version; use a new --out")
         if old.get("host_kind") != self.result["host_kind"]:
-            raise ValueError(f"{self.out} was measured on {old.get('host_kind')}, this machine is "
-                             f"{self.result['host_kind']}; use a new --out")  # fmt: skip
+            raise ValueError(
+                f"{self.out} was measured on {old.get('host_kind')}, this machine is "
+                f"{self.result['host_kind']}; use a new --out"
+            )
         runs = old.get("runs", []) + self.result["runs"]
         self.result.update({k: v for k, v in old.items() if k not in SECTIONS})
         self.result["runs"] = runs
@@ -191,8 +219,12 @@ class Suite:
 
     def missing(self) -> list[tuple[str, dict]]:
         """(section, label) of every measurement a time limit skipped."""
-        return [(name, {k: v for k, v in r.items() if k != "skipped"})
-                for name in SECTIONS for r in self.result[name] if "skipped" in r]  # fmt: skip
+        return [
+            (name, {k: v for k, v in r.items() if k != "skipped"})
+            for name in SECTIONS
+            for r in self.result[name]
+            if "skipped" in r
+        ]
 
     # ------------------------------------------------------------------------------ envs
     def env(self, agent: str):
@@ -201,15 +233,21 @@ class Suite:
             from octovox_jax.env.env import OctovoxEnv, make_config
             from octovox_jax.scenes.builder import build_bank
 
-            cfg = make_config(agent, self.plan.scene, num_layouts=self.plan.num_layouts,
-                              **dict(self.plan.env_overrides))  # fmt: skip
+            cfg = make_config(
+                agent,
+                self.plan.scene,
+                num_layouts=self.plan.num_layouts,
+                **dict(self.plan.env_overrides),
+            )
             t0 = time.perf_counter()
             if self._bank is None:
                 self._bank = build_bank(cfg.scene, num_layouts=cfg.num_layouts, seed=cfg.bank_seed)
             self._envs[agent] = OctovoxEnv(cfg, bank=self._bank)
             info = self._bank.info
-            self.log(f"  built {agent} on {cfg.scene} ({info.num_layouts} layouts, grid "
-                     f"{info.grid_shape}) in {time.perf_counter() - t0:.1f} s")  # fmt: skip
+            self.log(
+                f"  built {agent} on {cfg.scene} ({info.num_layouts} layouts, grid "
+                f"{info.grid_shape}) in {time.perf_counter() - t0:.1f} s"
+            )
         return self._envs[agent]
 
     # ------------------------------------------------------------------------------ running
@@ -227,9 +265,12 @@ class Suite:
             out = fn()
         except Exception as err:  # recorded, and the run goes on (e.g. out of memory)
             self.result[section].append(
-                {**label, "error": f"{type(err).__name__}: {err}"[:2000],
-                 "traceback": traceback.format_exc(limit=6)[-4000:]}
-            )  # fmt: skip
+                {
+                    **label,
+                    "error": f"{type(err).__name__}: {err}"[:2000],
+                    "traceback": traceback.format_exc(limit=6)[-4000:],
+                }
+            )
             self.log(f"  FAILED {label}: {type(err).__name__}: {str(err)[:300]}")
             return
         rows = out if isinstance(out, list) else [out]
@@ -250,8 +291,9 @@ class Suite:
             self.save()
         self.result["derived"] = derived(self.result)
         self.result["load_average_end"] = load_average()
-        self.result["runs"][-1].update(load_average_end=self.result["load_average_end"],
-                                       seconds=round(self.clock.elapsed(), 1))  # fmt: skip
+        self.result["runs"][-1].update(
+            load_average_end=self.result["load_average_end"], seconds=round(self.clock.elapsed(), 1)
+        )
         self.result["total_s"] = round(self._previous_s + self.clock.elapsed(), 1)
         self.result["complete"] = not self.missing()
         self.result["memory_end"] = memory_snapshot()
@@ -287,32 +329,46 @@ class Suite:
         for n in p.num_envs:
             for agent in p.agents:
                 self._measure(
-                    "env", {"agent": agent, "num_envs": n},
-                    lambda a=agent, n=n: env_steps(batched(a)[0], n, self._budget(),
-                                                   batched(a)[1], chunk, p.seed),
-                )  # fmt: skip
+                    "env",
+                    {"agent": agent, "num_envs": n},
+                    lambda a=agent, n=n: env_steps(
+                        batched(a)[0], n, self._budget(), batched(a)[1], chunk, p.seed
+                    ),
+                )
 
     def _section_ceiling(self) -> None:
         p = self.plan
         agent = p.agents[0] if p.agents else p.subsystem_agent  # every agent has the same drone
         for n in p.num_envs:
-            self._measure("ceiling", {"num_envs": n},
-                          lambda n=n: physics(self.env(agent).drone, None, n,
-                                              self._budget()))  # fmt: skip
+            self._measure(
+                "ceiling",
+                {"num_envs": n},
+                lambda n=n: physics(self.env(agent).drone, None, n, self._budget()),
+            )
 
     def _section_subsystems(self) -> None:
         from octovox_jax.env.wrappers import wrap_for_training
 
         p = self.plan
-        self._measure("subsystems", {"agent": p.subsystem_agent},
-                      lambda: subsystems(self.env(p.subsystem_agent), p.subsystem_envs,
-                                         self._budget(), p.seed))  # fmt: skip
+        self._measure(
+            "subsystems",
+            {"agent": p.subsystem_agent},
+            lambda: subsystems(
+                self.env(p.subsystem_agent), p.subsystem_envs, self._budget(), p.seed
+            ),
+        )
         # The whole decision at the same env count, for the shares (measured already if the env
         # sweep has that count).
-        self._measure("env", {"agent": p.subsystem_agent, "num_envs": p.subsystem_envs},
-                      lambda: env_steps(wrap_for_training(self.env(p.subsystem_agent)),
-                                        p.subsystem_envs, self._budget(),
-                                        seed=p.seed))  # fmt: skip
+        self._measure(
+            "env",
+            {"agent": p.subsystem_agent, "num_envs": p.subsystem_envs},
+            lambda: env_steps(
+                wrap_for_training(self.env(p.subsystem_agent)),
+                p.subsystem_envs,
+                self._budget(),
+                seed=p.seed,
+            ),
+        )
 
     def _section_ppo(self) -> None:
         from octovox_jax.env.wrappers import wrap_for_training
@@ -320,11 +376,19 @@ class Suite:
         p = self.plan
         budget = Budget(repeats=p.train_repeats)
         for agent in p.train_agents:
-            self._measure("ppo", {"agent": agent},
-                          lambda a=agent: ppo_ours(
-                              wrap_for_training(self.env(a)), p.train_envs,
-                              bool(self.env(a).config.agent.icm), budget, p.rollout,
-                              p.minibatch, p.seed))  # fmt: skip
+            self._measure(
+                "ppo",
+                {"agent": agent},
+                lambda a=agent: ppo_ours(
+                    wrap_for_training(self.env(a)),
+                    p.train_envs,
+                    bool(self.env(a).config.agent.icm),
+                    budget,
+                    p.rollout,
+                    p.minibatch,
+                    p.seed,
+                ),
+            )
 
     def _section_brax(self) -> None:
         p = self.plan
@@ -332,8 +396,15 @@ class Suite:
 
         def run():
             base = self.env(p.brax_agent)
-            return ppo_brax(base, p.train_envs, base.config.episode.max_steps, budget, p.rollout,
-                            p.minibatch, seed=p.seed)  # fmt: skip
+            return ppo_brax(
+                base,
+                p.train_envs,
+                base.config.episode.max_steps,
+                budget,
+                p.rollout,
+                p.minibatch,
+                seed=p.seed,
+            )
 
         self._measure("brax", {"agent": p.brax_agent}, run)
 

@@ -118,8 +118,14 @@ def _rollout_program(env: Env) -> Callable:
     return run
 
 
-def env_steps(env: Env, num_envs: int, budget: Budget, reset: Callable | None = None,
-              chunk: int = 256, seed: int = 0) -> dict:  # fmt: skip
+def env_steps(
+    env: Env,
+    num_envs: int,
+    budget: Budget,
+    reset: Callable | None = None,
+    chunk: int = 256,
+    seed: int = 0,
+) -> dict:
     """Env steps/s of a batched, auto-resetting Brax-API env under random actions.
 
     Args:
@@ -251,8 +257,11 @@ def subsystems(env: Env, num_envs: int, budget: Budget, seed: int = 0) -> list[d
     def add(name: str, includes: str, result: dict) -> None:
         rows.append({"subsystem": name, "includes": includes, "num_envs": num_envs, **result})
 
-    add("physics", f"MJX drone, {env.drone.config.substeps} substeps, occupancy collisions",
-        physics(env.drone, bank, num_envs, budget))  # fmt: skip
+    add(
+        "physics",
+        f"MJX drone, {env.drone.config.substeps} substeps, occupancy collisions",
+        physics(env.drone, bank, num_envs, budget),
+    )
 
     def fan(lay, pos, yaw, scanned, active):
         return jax.vmap(
@@ -260,8 +269,11 @@ def subsystems(env: Env, num_envs: int, budget: Budget, seed: int = 0) -> list[d
         )(lay, pos, yaw, scanned, active)
 
     g = env.grid_cfg
-    add("grid_fan", f"{g.n_lat} x {g.n_lon} rays to {float(info.sensor_radius):g} m, 4 channels",
-        _stateless(fan, (lay, pos, yaw, scanned, present), num_envs, budget))  # fmt: skip
+    add(
+        "grid_fan",
+        f"{g.n_lat} x {g.n_lon} rays to {float(info.sensor_radius):g} m, 4 channels",
+        _stateless(fan, (lay, pos, yaw, scanned, present), num_envs, budget),
+    )
 
     s_lay, s_pos, s_yaw = (jnp.asarray(x) for x in object_view_poses(bank, num_envs, seed=seed))
     s_active = bank.obj_class[s_lay] >= 0
@@ -272,9 +284,11 @@ def subsystems(env: Env, num_envs: int, budget: Budget, seed: int = 0) -> list[d
         )(lay, pos, yaw, scanned, active, keys)
 
     sc = env.scanner_cfg
-    add("scanner", f"{sc.variant}, {sc.max_candidates} line-of-sight rays, p = {sc.success_prob}",
-        _stateless(scanner, (s_lay, s_pos, s_yaw, scanned, s_active, keys), num_envs,
-                   budget))  # fmt: skip
+    add(
+        "scanner",
+        f"{sc.variant}, {sc.max_candidates} line-of-sight rays, p = {sc.success_prob}",
+        _stateless(scanner, (s_lay, s_pos, s_yaw, scanned, s_active, keys), num_envs, budget),
+    )
 
     ocfg, lcfg, dirs = env.octree_cfg, env.linger_cfg, env.octree_dirs
     octrees = jax.vmap(lambda _: octree_lib.octree_init(ocfg))(jnp.arange(num_envs))
@@ -283,18 +297,21 @@ def subsystems(env: Env, num_envs: int, budget: Budget, seed: int = 0) -> list[d
     def octree(lay, pos, yaw, active, octrees, lingers):
         def one(l_, p, y, a, o, lin):
             hit = cast_rays(bank, accel, l_, p, dirs, ocfg.look_radius, a, cfg.ray)
-            o, n_new = octree_lib.octree_update(o, p, dirs, hit.dist, hit.code > 0,
-                                                ocfg.look_radius, ocfg)  # fmt: skip
+            o, n_new = octree_lib.octree_update(
+                o, p, dirs, hit.dist, hit.code > 0, ocfg.look_radius, ocfg
+            )
             lin = linger_lib.linger_update(lin, p, lcfg)
             obs = octree_lib.octree_obs(o, p, y, ocfg)
             return o, lin, n_new, obs, linger_lib.linger_value(lin, lcfg)
 
         return jax.vmap(one)(lay, pos, yaw, active, octrees, lingers)
 
-    add("octree", f"{ocfg.num_rays} rays to {ocfg.look_radius:g} m, update, 17 obs, linger "
+    add(
+        "octree",
+        f"{ocfg.num_rays} rays to {ocfg.look_radius:g} m, update, 17 obs, linger "
         f"(leaf {ocfg.leaf:g} m)",
-        _stateless(octree, (lay, pos, yaw, present, octrees, lingers), num_envs,
-                   budget))  # fmt: skip
+        _stateless(octree, (lay, pos, yaw, present, octrees, lingers), num_envs, budget),
+    )
 
     reading = jax.jit(fan)(lay, pos, yaw, scanned, present)
     buffers = jax.vmap(lambda _: ent_lib.buffer_init(cfg.entropy))(jnp.arange(num_envs))
@@ -309,18 +326,26 @@ def subsystems(env: Env, num_envs: int, budget: Budget, seed: int = 0) -> list[d
 
         return jax.vmap(one)(obj, dist, classes, keys, buffers)
 
-    add("detector", f"frustum over the fan, {cfg.entropy.buffer_len}-decision buffer, e, "
-        "S_LIN, Shannon",
-        _stateless(detector, (reading.obj, reading.dist, classes, keys, buffers), num_envs,
-                   budget))  # fmt: skip
+    add(
+        "detector",
+        f"frustum over the fan, {cfg.entropy.buffer_len}-decision buffer, e, S_LIN, Shannon",
+        _stateless(detector, (reading.obj, reading.dist, classes, keys, buffers), num_envs, budget),
+    )
     return rows
 
 
 # ---------------------------------------------------------------------------- training
 
 
-def ppo_ours(env: Env, num_envs: int, use_icm: bool, budget: Budget, rollout: int = 64,
-             minibatch: int = 1024, seed: int = 0) -> dict:  # fmt: skip
+def ppo_ours(
+    env: Env,
+    num_envs: int,
+    use_icm: bool,
+    budget: Budget,
+    rollout: int = 64,
+    minibatch: int = 1024,
+    seed: int = 0,
+) -> dict:
     """Training env steps/s of our PPO (thesis settings), one compiled update per timed call.
 
     Args:
@@ -336,8 +361,12 @@ def ppo_ours(env: Env, num_envs: int, use_icm: bool, budget: Budget, rollout: in
 
     # Everything not set here is PPOConfig's default: the thesis' settings (epochs, network,
     # encoder, ICM, optimizer, buffer dtypes) as train.py uses them.
-    cfg = PPOConfig(num_envs=num_envs, rollout_length=rollout,
-                    minibatch_size=min(minibatch, num_envs * rollout), use_icm=use_icm)  # fmt: skip
+    cfg = PPOConfig(
+        num_envs=num_envs,
+        rollout_length=rollout,
+        minibatch_size=min(minibatch, num_envs * rollout),
+        use_icm=use_icm,
+    )
     trainer = PPOTrainer(env, cfg)
     hp = PPOHParams()
     t0 = time.perf_counter()
@@ -357,7 +386,7 @@ def ppo_ours(env: Env, num_envs: int, use_icm: bool, budget: Budget, rollout: in
             cfg.num_epochs,
             cfg.network.hidden_units,
             cfg.network.num_layers,
-        ),  # fmt: skip
+        ),
         "icm": cfg.use_icm,
         "vis_encode_type": cfg.network.vis_encode_type,
         "image_dtype": getattr(cfg, "image_dtype", "float32"),
@@ -368,8 +397,12 @@ def ppo_ours(env: Env, num_envs: int, use_icm: bool, budget: Budget, rollout: in
 
 
 def _settings(rollout, minibatch, epochs, hidden, layers) -> dict:
-    return {"rollout_length": rollout, "minibatch_size": minibatch, "num_epochs": epochs,
-            "hidden_layers": [hidden] * layers}  # fmt: skip
+    return {
+        "rollout_length": rollout,
+        "minibatch_size": minibatch,
+        "num_epochs": epochs,
+        "hidden_layers": [hidden] * layers,
+    }
 
 
 def _device_put_replicated(x: Any, devices) -> Any:
@@ -399,9 +432,18 @@ def _brax_compat():
             del jax.device_put_replicated
 
 
-def ppo_brax(env: Env, num_envs: int, episode_length: int, budget: Budget, rollout: int = 64,
-             minibatch: int = 1024, epochs: int = 3, hidden: int = 256, layers: int = 2,
-             seed: int = 0) -> dict:  # fmt: skip
+def ppo_brax(
+    env: Env,
+    num_envs: int,
+    episode_length: int,
+    budget: Budget,
+    rollout: int = 64,
+    minibatch: int = 1024,
+    epochs: int = 3,
+    hidden: int = 256,
+    layers: int = 2,
+    seed: int = 0,
+) -> dict:
     """Training env steps/s of Brax's own PPO (``brax.training.agents.ppo.train``) on ``env``.
 
     Brax wraps the unbatched env itself (``envs.training.wrap``: vmap, episode length, its
@@ -431,8 +473,10 @@ def ppo_brax(env: Env, num_envs: int, episode_length: int, budget: Budget, rollo
         keys = {"policy_obs_key": "state", "value_obs_key": "state"}
     samples = num_envs * rollout
     if minibatch % rollout or samples % minibatch:
-        raise ValueError(f"minibatch {minibatch} must be a multiple of T = {rollout} and divide "
-                         f"T x B = {samples}")  # fmt: skip
+        raise ValueError(
+            f"minibatch {minibatch} must be a multiple of T = {rollout} and divide "
+            f"T x B = {samples}"
+        )
     factory = functools.partial(
         brax_networks.make_ppo_networks,
         policy_hidden_layer_sizes=(hidden,) * layers,
@@ -444,8 +488,9 @@ def ppo_brax(env: Env, num_envs: int, episode_length: int, budget: Budget, rollo
     marks: list[tuple[float, float, int, float]] = []
 
     def progress(step: int, metrics: Mapping[str, Any]) -> None:
-        marks.append((time.perf_counter(), time.process_time(), int(step),
-                      float(metrics["training/sps"])))  # fmt: skip
+        marks.append(
+            (time.perf_counter(), time.process_time(), int(step), float(metrics["training/sps"]))
+        )
 
     t0, c0 = time.perf_counter(), time.process_time()
     with _brax_compat() as shimmed:

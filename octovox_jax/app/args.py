@@ -95,9 +95,10 @@ class TrainArgs:
     minibatch_size: int = _arg(1024, "samples per gradient step (ML-Agents batch_size)")
     num_epochs: int = _arg(3, "passes over each update's samples (ML-Agents num_epoch)")
     schedule: str | None = _arg(
-        None, "decay of lr, beta and epsilon (default: PPO linear, SAC constant)",
+        None,
+        "decay of lr, beta and epsilon (default: PPO linear, SAC constant)",
         choices=_schedules,
-    )  # fmt: skip
+    )
     learning_rate: float = _arg(3e-4, "Adam learning rate (decays to 1e-10)")
     beta: float = _arg(0.01, "entropy coefficient (decays to 1e-5)")
     epsilon: float = _arg(0.2, "policy and value clip (decays to 0.1)")
@@ -163,9 +164,11 @@ class EvalArgs:
         choices=("obj-goal", "env-goal"),
     )
     checkpoint: list[str] | None = _arg(
-        None, "training run directories (several: one comparison table)",
-        nargs="+", metavar="RUN_DIR",
-    )  # fmt: skip
+        None,
+        "training run directories (several: one comparison table)",
+        nargs="+",
+        metavar="RUN_DIR",
+    )
     agent: list[str] | None = _arg(
         None, "baselines that need no checkpoint", nargs="+", choices=("random", "scripted")
     )
@@ -189,8 +192,9 @@ class EvalArgs:
         (),
         "extra env override (an EnvConfig or EpisodeConfig field), repeatable, "
         "e.g. object_scanned_threshold=0.9",
-        action="append", metavar="KEY=VALUE",
-    )  # fmt: skip
+        action="append",
+        metavar="KEY=VALUE",
+    )
     deterministic: bool = _arg(
         False,
         "trained policies act with their mean (default: sampled, as ML-Agents)",
@@ -380,8 +384,16 @@ def validate_args(args: TrainArgs, num_devices: int) -> None:
         f"--num-seeds must be in [1, {MAX_NUM_SEEDS}], got {args.num_seeds}",
     )
     need(args.seed >= 0, f"--seed must be >= 0, got {args.seed}")
-    for name in ("rollout_length", "minibatch_size", "num_epochs", "hidden_units", "num_layers",
-                 "chunk_updates", "checkpoint_every", "keep_checkpoints"):  # fmt: skip
+    for name in (
+        "rollout_length",
+        "minibatch_size",
+        "num_epochs",
+        "hidden_units",
+        "num_layers",
+        "chunk_updates",
+        "checkpoint_every",
+        "keep_checkpoints",
+    ):
         value = getattr(args, name)
         need(value >= 1, f"--{name.replace('_', '-')} must be >= 1, got {value}")
     if args.buffer_size is not None:
@@ -394,8 +406,11 @@ def validate_args(args: TrainArgs, num_devices: int) -> None:
         args.minibatch_size % num_devices == 0,
         f"--minibatch-size {args.minibatch_size} must be divisible by the {num_devices} devices",
     )
-    for name, lo, hi in (("learning_rate", 0.0, 1.0), ("epsilon", 0.0, 1.0),
-                         ("icm_strength", 0.0, math.inf)):  # fmt: skip
+    for name, lo, hi in (
+        ("learning_rate", 0.0, 1.0),
+        ("epsilon", 0.0, 1.0),
+        ("icm_strength", 0.0, math.inf),
+    ):
         value = getattr(args, name)
         need(lo < value <= hi, f"--{name.replace('_', '-')} must be in ({lo}, {hi}], got {value}")
     for name in ("lambd", "gamma"):
@@ -404,8 +419,10 @@ def validate_args(args: TrainArgs, num_devices: int) -> None:
     need(args.beta >= 0, f"--beta must be >= 0, got {args.beta}")
     need(args.extrinsic_strength >= 0, "--extrinsic-strength must be >= 0")
     need(args.max_grad_norm > 0, f"--max-grad-norm must be > 0, got {args.max_grad_norm}")
-    need(args.sac_buffer_size >= 1 and args.sac_batch_size >= 1,
-         "--sac-buffer-size and --sac-batch-size must be >= 1")  # fmt: skip
+    need(
+        args.sac_buffer_size >= 1 and args.sac_batch_size >= 1,
+        "--sac-buffer-size and --sac-batch-size must be >= 1",
+    )
     need(args.steps_per_update > 0, f"--steps-per-update must be > 0, got {args.steps_per_update}")
     need(0 < args.tau <= 1, f"--tau must be in (0, 1], got {args.tau}")
     need(args.init_entcoef > 0, f"--init-entcoef must be > 0, got {args.init_entcoef}")

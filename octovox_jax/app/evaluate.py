@@ -67,8 +67,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return _main(argv)
     except KeyboardInterrupt:
-        print("aborted (nothing written by this evaluation after the last 'wrote' line)",
-              file=sys.stderr)  # fmt: skip
+        print(
+            "aborted (nothing written by this evaluation after the last 'wrote' line)",
+            file=sys.stderr,
+        )
         return EXIT_INTERRUPTED
 
 
@@ -128,11 +130,18 @@ def _main(argv: Sequence[str] | None = None) -> int:
     test = args.darpa
     test_dir = test or "in-depth"
     base = dict(
-        test=test, setup_agent=args.setup_agent, scene=args.scene, num_episodes=args.episodes,
-        max_steps=args.max_steps, seed=args.seed, num_layouts=args.num_layouts,
-        bank_seed=args.bank_seed, chunk=args.chunk, deterministic=args.deterministic,
+        test=test,
+        setup_agent=args.setup_agent,
+        scene=args.scene,
+        num_episodes=args.episodes,
+        max_steps=args.max_steps,
+        seed=args.seed,
+        num_layouts=args.num_layouts,
+        bank_seed=args.bank_seed,
+        chunk=args.chunk,
+        deterministic=args.deterministic,
         overrides=overrides,
-    )  # fmt: skip
+    )
     specs = [darpa.EvalSpec(run_dir=r, **base) for r in runs]
     specs += [darpa.EvalSpec(baseline=b, **base) for b in baselines]
     several = len(specs) > 1

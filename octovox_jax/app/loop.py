@@ -82,8 +82,11 @@ class StopFlag:
         if signum == signal.SIGINT:
             print("\ninterrupted: writing a checkpoint (Ctrl-C again to abort)", file=sys.stderr)
         else:
-            print(f"\n{signal.Signals(signum).name} received: writing a checkpoint of the last "
-                  "finished update", file=sys.stderr)  # fmt: skip
+            print(
+                f"\n{signal.Signals(signum).name} received: writing a checkpoint of the last "
+                "finished update",
+                file=sys.stderr,
+            )
 
     def is_set(self) -> bool:
         return self.event.is_set()
@@ -138,8 +141,16 @@ class RunFiles:
     metric logs, ``progress.json`` and checkpoints. Only the lead process writes logs and
     progress."""
 
-    def __init__(self, root: Path, dirs: list[Path], seeds: list[int], cfg, description: dict,
-                 keep: int, timing: Timing):  # fmt: skip
+    def __init__(
+        self,
+        root: Path,
+        dirs: list[Path],
+        seeds: list[int],
+        cfg,
+        description: dict,
+        keep: int,
+        timing: Timing,
+    ):
         self.root, self.dirs, self.seeds, self.cfg = root, dirs, seeds, cfg
         self.description, self.keep, self.timing = description, keep, timing
         self.lead = jax.process_index() == 0
@@ -159,14 +170,19 @@ class RunFiles:
                 if not self.lead:
                     continue
                 note_previous(d, log)
-                extra = {"num_seeds": args.num_seeds, "seeds": self.seeds, "resumed_from_update":
-                         start if args.resume else None}  # fmt: skip
+                extra = {
+                    "num_seeds": args.num_seeds,
+                    "seeds": self.seeds,
+                    "resumed_from_update": start if args.resume else None,
+                }
                 write_config(d / "config.json", args, s, env, self.description, extra)
                 logger = MetricsLogger(d, tensorboard=args.tensorboard)
                 self.loggers.append(logger)
                 if args.resume and logger.truncate(start):
-                    log(f"note: dropped the torn last line of {d / 'metrics.jsonl'} (a killed "
-                        "write)")  # fmt: skip
+                    log(
+                        f"note: dropped the torn last line of {d / 'metrics.jsonl'} (a killed "
+                        "write)"
+                    )
         except OSError as e:
             for logger in self.loggers:
                 logger.close()
@@ -182,10 +198,15 @@ class RunFiles:
     def checkpoint(self, state, update: int) -> None:
         multi = len(self.dirs) > 1
         for i, (d, s) in enumerate(zip(self.dirs, self.seeds, strict=True)):
-            meta = {**self.description, "update": update, "seed": s,
-                    "env_steps": update * self.cfg.samples_per_update}  # fmt: skip
-            save_checkpoint(d, seed_slice(state, i if multi else None), update, meta,
-                            keep=self.keep)  # fmt: skip
+            meta = {
+                **self.description,
+                "update": update,
+                "seed": s,
+                "env_steps": update * self.cfg.samples_per_update,
+            }
+            save_checkpoint(
+                d, seed_slice(state, i if multi else None), update, meta, keep=self.keep
+            )
 
     def progress(self, update: int, status: str, rate: float, eta: float | None) -> None:
         """Rewrite ``progress.json`` (status: compiling, running, finished, stopped, interrupted,
@@ -194,26 +215,36 @@ class RunFiles:
             return
         t, cfg = self.timing, self.cfg
         record = {
-            "update": update, "num_updates": cfg.num_updates,
-            "env_steps": update * cfg.samples_per_update, "total_steps": cfg.total_steps,
-            "steps_per_s": rate, "eta_s": eta, "init_s": round(t.init_s, 3),
-            "compile_s": round(t.compile_s, 3), "train_s": round(t.train_s, 3),
-            "peak_rss_gb": round(peak_rss_gb(), 3), "status": status, "time": time.time(),
-            "pid": os.getpid(), "host": platform.node(),
-        }  # fmt: skip
+            "update": update,
+            "num_updates": cfg.num_updates,
+            "env_steps": update * cfg.samples_per_update,
+            "total_steps": cfg.total_steps,
+            "steps_per_s": rate,
+            "eta_s": eta,
+            "init_s": round(t.init_s, 3),
+            "compile_s": round(t.compile_s, 3),
+            "train_s": round(t.train_s, 3),
+            "peak_rss_gb": round(peak_rss_gb(), 3),
+            "status": status,
+            "time": time.time(),
+            "pid": os.getpid(),
+            "host": platform.node(),
+        }
         text = json.dumps(strict_json(record), indent=1, allow_nan=False)
         for d in self.dirs:
             tmp = d / "progress.json.tmp"
             tmp.write_text(text)
             os.replace(tmp, d / "progress.json")
 
-    def log_rows(self, first_update: int, rows: list[list[dict]], columns: list[str],
-                 steps_per_s: float) -> None:  # fmt: skip
+    def log_rows(
+        self, first_update: int, rows: list[list[dict]], columns: list[str], steps_per_s: float
+    ) -> None:
         """One metrics row per update and seed, from update ``first_update`` on."""
         for logger, seed_rows in zip(self.loggers, rows, strict=self.lead):
             for j, row in enumerate(seed_rows):
-                logger.log(first_update + j, {**row, "time/steps_per_s": steps_per_s},
-                           columns=columns)  # fmt: skip
+                logger.log(
+                    first_update + j, {**row, "time/steps_per_s": steps_per_s}, columns=columns
+                )
             logger.flush()
 
     def write_failure(self, e: OSError, what: str, update: int) -> RunWriteError:
@@ -222,8 +253,9 @@ class RunFiles:
         if all(kept):
             step = min(int(k[-1].name.split("-")[1]) for k in kept)
             saved = f"kept: the checkpoint of update {step} in {self.dirs[0] / 'checkpoints'}"
-            saved += (f" (continue with --resume once the problem is fixed; updates after {step} "
-                      "lost)")  # fmt: skip
+            saved += (
+                f" (continue with --resume once the problem is fixed; updates after {step} lost)"
+            )
         else:
             saved = "no checkpoint was kept: the run starts over with --resume"
         reason = e.strerror or str(e)
@@ -332,8 +364,14 @@ class HostLoop:
         log: where the console lines go.
     """
 
-    def __init__(self, chunk, files: RunFiles, cadence: Cadence,
-                 stop: StopFlag | threading.Event, log: Callable[[str], None]):  # fmt: skip
+    def __init__(
+        self,
+        chunk,
+        files: RunFiles,
+        cadence: Cadence,
+        stop: StopFlag | threading.Event,
+        log: Callable[[str], None],
+    ):
         self.chunk, self.files, self.cadence, self.stop, self.log = chunk, files, cadence, stop, log
         self.cfg = files.cfg
         self.timing = files.timing
@@ -378,12 +416,17 @@ class HostLoop:
             except OSError:
                 pass
             raise failure
-        status = "interrupted" if self.interrupted else (
-            "finished" if done >= self.cfg.num_updates else "stopped")  # fmt: skip
+        status = (
+            "interrupted"
+            if self.interrupted
+            else ("finished" if done >= self.cfg.num_updates else "stopped")
+        )
         self.files.progress(done, status, self.rate, 0.0)
         if self.interrupted:
-            self.log(f"interrupted: checkpoint of update {done} written to {self.files.root}; "
-                     "continue with --resume")  # fmt: skip
+            self.log(
+                f"interrupted: checkpoint of update {done} written to {self.files.root}; "
+                "continue with --resume"
+            )
 
     def _compile(self, runner, hp):
         n = self.cadence.chunk
@@ -391,8 +434,10 @@ class HostLoop:
         t0 = time.perf_counter()
         compiled = self.chunk.lower(runner, hp).compile()
         self.timing.compile_s = time.perf_counter() - t0
-        self.log(f"compiled: init {self.timing.init_s:.1f} s, update chunk ({n} update(s)) "
-                 f"{self.timing.compile_s:.1f} s")  # fmt: skip
+        self.log(
+            f"compiled: init {self.timing.init_s:.1f} s, update chunk ({n} update(s)) "
+            f"{self.timing.compile_s:.1f} s"
+        )
         self.log(COLUMNS_LEGEND)
         return compiled
 
@@ -446,8 +491,10 @@ class HostLoop:
         n, end, cfg = self.cadence.chunk, self.cadence.end, self.cfg
         metrics = jax.tree_util.tree_map(host_value, metrics)
         multi = len(self.files.dirs) > 1
-        rows = [per_update_rows(seed_slice(metrics, i if multi else None))
-                for i in range(len(self.files.dirs))]  # fmt: skip
+        rows = [
+            per_update_rows(seed_slice(metrics, i if multi else None))
+            for i in range(len(self.files.dirs))
+        ]
         chunk_rate = n * self.samples / max(chunk_s, 1e-9)
         self.rate = (done - start) * self.samples / self.timing.train_s
         eta = (end - done) * self.samples / max(self.rate, 1e-9)
@@ -456,9 +503,17 @@ class HostLoop:
             self.files.progress(done, "running", self.rate, eta)
         except OSError as e:
             return self.files.write_failure(e, "the logs", done)
-        self.log(progress_line(done, cfg.num_updates, done * cfg.samples_per_update,
-                               cfg.total_steps, chunk_rate, display_row(rows, self.shown),
-                               eta_s=eta))  # fmt: skip
+        self.log(
+            progress_line(
+                done,
+                cfg.num_updates,
+                done * cfg.samples_per_update,
+                cfg.total_steps,
+                chunk_rate,
+                display_row(rows, self.shown),
+                eta_s=eta,
+            )
+        )
         return None
 
     def _maybe_checkpoint(self, runner, done: int) -> RunWriteError | None:

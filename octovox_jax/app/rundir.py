@@ -43,11 +43,25 @@ LOG_BYTES_PER_UPDATE = 16_384  # free space kept for each update's log rows (JSO
 # checkpoint, the devices and the traced hyperparameters (each change is printed). Everything else
 # sets the shapes of the state or the env and is refused with both values named.
 RESUME_MAY_CHANGE = (
-    "total_steps", "stop_after_updates", "checkpoint_every", "checkpoint_minutes",
-    "keep_checkpoints", "chunk_updates", "devices", "tensorboard", "learning_rate", "beta",
-    "epsilon", "lambd", "gamma", "extrinsic_strength", "max_grad_norm", "icm_strength", "tau",
+    "total_steps",
+    "stop_after_updates",
+    "checkpoint_every",
+    "checkpoint_minutes",
+    "keep_checkpoints",
+    "chunk_updates",
+    "devices",
+    "tensorboard",
+    "learning_rate",
+    "beta",
+    "epsilon",
+    "lambd",
+    "gamma",
+    "extrinsic_strength",
+    "max_grad_norm",
+    "icm_strength",
+    "tau",
     "init_entcoef",
-)  # fmt: skip
+)
 # Arguments a checkpoint's run must share with the resuming command (they are not in its config).
 _RESUME_ARGS = ("agent", "scene", "env_overrides", "num_seeds", "seed")
 
@@ -112,16 +126,20 @@ def _env_description(env: Env) -> dict:
 def _git_commit() -> str | None:
     try:
         out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
             cwd=Path(__file__).resolve().parent,
-        )  # fmt: skip
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None
 
 
-def write_config(path: Path, args: TrainArgs, seed: int, env: Env, description: dict,
-                 extra: dict) -> None:  # fmt: skip
+def write_config(
+    path: Path, args: TrainArgs, seed: int, env: Env, description: dict, extra: dict
+) -> None:
     """``config.json``: everything needed to rebuild the run (rewritten on every start)."""
     record = {
         "args": {**dataclasses.asdict(args), "env_overrides": env_overrides(args)},
@@ -133,7 +151,7 @@ def write_config(path: Path, args: TrainArgs, seed: int, env: Env, description: 
             "jax": jax.__version__,
             "python": platform.python_version(),
             "git_commit": _git_commit(),
-        },  # fmt: skip
+        },
         "devices": [str(d) for d in jax.devices()],
         **extra,
     }
@@ -295,8 +313,9 @@ def find_resume_checkpoints(
     dirs = run_dirs_for(args)
     if starts_over(args):
         return []
-    steps = set.intersection(*({int(p.name.split("-")[1]) for p in list_checkpoints(d)}
-                               for d in dirs))  # fmt: skip
+    steps = set.intersection(
+        *({int(p.name.split("-")[1]) for p in list_checkpoints(d)} for d in dirs)
+    )
     if not steps:
         raise CheckpointError(
             f"--resume: the seed directories under {run_dir_for(args)} share no checkpoint update"
@@ -313,11 +332,14 @@ def find_resume_checkpoints(
         paths = candidate
         break
     if paths is None:
-        raise CheckpointError(errors[0] + ("; no older checkpoint is intact either"
-                                           if len(errors) > 1 else ""))  # fmt: skip
+        raise CheckpointError(
+            errors[0] + ("; no older checkpoint is intact either" if len(errors) > 1 else "")
+        )
     if errors:
-        notice(f"note: skipped {len(errors)} corrupt checkpoint(s) ({errors[0]}); resuming from "
-               f"{paths[0].name}")  # fmt: skip
+        notice(
+            f"note: skipped {len(errors)} corrupt checkpoint(s) ({errors[0]}); resuming from "
+            f"{paths[0].name}"
+        )
     now = strict_json(_jsonable(description["config"]))
     for path in paths:
         saved = read_metadata(path).get("metadata", {})
@@ -344,16 +366,20 @@ def note_previous(run_dir: Path, log: Callable[[str], None]) -> None:
     the temporary checkpoint folders such a kill leaves."""
     removed = remove_orphans(run_dir)
     if removed:
-        log(f"note: removed {len(removed)} unfinished checkpoint folder(s) of a killed run in "
-            f"{run_dir / 'checkpoints'}")  # fmt: skip
+        log(
+            f"note: removed {len(removed)} unfinished checkpoint folder(s) of a killed run in "
+            f"{run_dir / 'checkpoints'}"
+        )
     path = run_dir / "progress.json"
     try:
         previous = json.loads(path.read_text()) if path.is_file() else {}
     except (OSError, ValueError):
         previous = {}
     if isinstance(previous, dict) and previous.get("status") in ("running", "compiling"):
-        log(f"note: the previous run in {run_dir} ended at update {previous.get('update', '?')} "
-            "without closing (killed?); training goes on from its newest checkpoint")  # fmt: skip
+        log(
+            f"note: the previous run in {run_dir} ended at update {previous.get('update', '?')} "
+            "without closing (killed?); training goes on from its newest checkpoint"
+        )
 
 
 # ------------------------------------------------------------------------------------ the disk

@@ -197,16 +197,24 @@ def build_config(
         if args.icm:
             raise UsageError("--icm: the SAC trainer has no curiosity signal (PPO has)")
         cfg = SACConfig(
-            num_envs=args.num_envs, rollout_length=args.rollout_length,
-            buffer_size=args.sac_buffer_size, batch_size=args.sac_batch_size,
-            steps_per_update=args.steps_per_update, buffer_init_steps=args.buffer_init_steps,
-            total_steps=args.total_steps, schedule=args.schedule or "constant", network=network,
+            num_envs=args.num_envs,
+            rollout_length=args.rollout_length,
+            buffer_size=args.sac_buffer_size,
+            batch_size=args.sac_batch_size,
+            steps_per_update=args.steps_per_update,
+            buffer_init_steps=args.buffer_init_steps,
+            total_steps=args.total_steps,
+            schedule=args.schedule or "constant",
+            network=network,
             image_dtype=args.image_dtype,
-        )  # fmt: skip
+        )
         hp = SACHParams(
-            learning_rate=args.learning_rate, gamma=args.gamma, tau=args.tau,
-            init_entcoef=args.init_entcoef, extrinsic_strength=args.extrinsic_strength,
-        )  # fmt: skip
+            learning_rate=args.learning_rate,
+            gamma=args.gamma,
+            tau=args.tau,
+            init_entcoef=args.init_entcoef,
+            extrinsic_strength=args.extrinsic_strength,
+        )
         return cfg, hp
     rollout = args.rollout_length
     if args.buffer_size is not None:
@@ -274,9 +282,11 @@ def _placement(trainer: PPOTrainer, shapes: RunnerState, seeds: bool) -> RunnerS
 
     def place(sub_spec, sub):
         return jax.tree_util.tree_map(
-            lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype,
-                                           sharding=NamedSharding(trainer.mesh, sub_spec)), sub
-        )  # fmt: skip
+            lambda s: jax.ShapeDtypeStruct(
+                s.shape, s.dtype, sharding=NamedSharding(trainer.mesh, sub_spec)
+            ),
+            sub,
+        )
 
     return jax.tree_util.tree_map(place, spec, shapes, is_leaf=lambda x: isinstance(x, P))
 
@@ -299,19 +309,28 @@ def _restore(trainer: PPOTrainer, paths: list[Path], keys: jax.Array) -> RunnerS
     return jax.tree_util.tree_map(put, stacked, target)
 
 
-def _start_state(trainer, args: TrainArgs, paths: list[Path] | None, description: dict,
-                 log: Callable[[str], None]) -> RunnerState:  # fmt: skip
+def _start_state(
+    trainer,
+    args: TrainArgs,
+    paths: list[Path] | None,
+    description: dict,
+    log: Callable[[str], None],
+) -> RunnerState:
     """The runner state to train from: restored from ``paths`` on resume, else a fresh init
     (leaves lead with a seed axis when ``--num-seeds`` > 1)."""
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds_of(args)])
     if args.resume and paths:
         runner = _restore(trainer, paths, keys)
         saved_hp = read_metadata(paths[0]).get("metadata", {}).get("hparams", {})
-        changed = [f"{k} {float(saved_hp[k]):g} -> {v:g}"
-                   for k, v in description["hparams"].items()
-                   if k in saved_hp and float(saved_hp[k]) != v]  # fmt: skip
-        log(f"resumed {run_dir_for(args)} at update {int(host_value(runner.update_step).max())}"
-            + (f" (hyperparameters changed: {', '.join(changed)})" if changed else ""))  # fmt: skip
+        changed = [
+            f"{k} {float(saved_hp[k]):g} -> {v:g}"
+            for k, v in description["hparams"].items()
+            if k in saved_hp and float(saved_hp[k]) != v
+        ]
+        log(
+            f"resumed {run_dir_for(args)} at update {int(host_value(runner.update_step).max())}"
+            + (f" (hyperparameters changed: {', '.join(changed)})" if changed else "")
+        )
         return runner
     if args.resume:
         log(f"{run_dir_for(args)} has no checkpoint yet: starting it over from update 0")
@@ -384,8 +403,9 @@ def _train_checked(
     if args.stop_after_updates is not None:
         end = min(end, done + args.stop_after_updates)
 
-    files = RunFiles(run_dir_for(args), dirs, seeds_of(args), cfg, description,
-                     args.keep_checkpoints, timing)  # fmt: skip
+    files = RunFiles(
+        run_dir_for(args), dirs, seeds_of(args), cfg, description, args.keep_checkpoints, timing
+    )
     files.open(args, env, done, log)
     log(_summary(args, algorithm, cfg, trainer))
     n = chunk_size(end - done, args.chunk_updates) if end > done else 1
@@ -394,10 +414,15 @@ def _train_checked(
     loop = HostLoop(chunk, files, cadence, stop, log)
     runner, updates = loop.run(runner, hp, done)
     return TrainResult(
-        runner=runner, updates=updates, interrupted=loop.interrupted,
-        compile_s=timing.compile_s, train_s=timing.train_s, steps_per_s=loop.rate,
-        run_dirs=dirs, signum=getattr(stop, "signum", None),
-    )  # fmt: skip
+        runner=runner,
+        updates=updates,
+        interrupted=loop.interrupted,
+        compile_s=timing.compile_s,
+        train_s=timing.train_s,
+        steps_per_s=loop.rate,
+        run_dirs=dirs,
+        signum=getattr(stop, "signum", None),
+    )
 
 
 def run_training(
@@ -454,8 +479,10 @@ def main(argv: Sequence[str] | None = None, log: Callable[[str], None] = print) 
             log(f"building env: {args.agent} on {args.scene}, {args.num_envs} envs...")
             env, use_icm, algorithm = prepare_env(args)
         if algorithm == "sac" and use_icm:
-            log(f"note: {args.agent} has a curiosity (ICM) signal; the SAC trainer has none, so "
-                f"it trains on the env's rewards alone")  # fmt: skip
+            log(
+                f"note: {args.agent} has a curiosity (ICM) signal; the SAC trainer has none, so "
+                f"it trains on the env's rewards alone"
+            )
             use_icm = False
         with StopFlag() as stop:
             result = _train_checked(args, env, use_icm, log, stop, algorithm)
@@ -466,8 +493,9 @@ def main(argv: Sequence[str] | None = None, log: Callable[[str], None] = print) 
         print(f"error: {e}", file=sys.stderr)
         return EXIT_WRITE_ERROR
     except OSError as e:
-        print(f"error: {e.strerror or e}{f' ({e.filename})' if e.filename else ''}",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"error: {e.strerror or e}{f' ({e.filename})' if e.filename else ''}", file=sys.stderr
+        )
         return EXIT_WRITE_ERROR
     except KeyboardInterrupt:
         print("aborted (no checkpoint written by this invocation)", file=sys.stderr)

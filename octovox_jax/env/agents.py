@@ -436,17 +436,32 @@ def agent_table() -> str:
     for base in BASES:
         c = parse_agent(base)
         obs = (
-            c.grid_obs, c.voxel_vision, c.octree_obs, c.linger_obs, c.pigeon_obs, c.oracle_obs,
-            c.detector_obs, c.curiosity_obs, c.entropy_obs,
-        )  # fmt: skip
+            c.grid_obs,
+            c.voxel_vision,
+            c.octree_obs,
+            c.linger_obs,
+            c.pigeon_obs,
+            c.oracle_obs,
+            c.detector_obs,
+            c.curiosity_obs,
+            c.entropy_obs,
+        )
         obs_rows.append(f"{base:<29}{c.policy:<9}" + "".join(f"{mark(o):<5}" for o in obs))
         vox = ("norm" if c.vox_normalized else str(c.vox_strength)) if c.r_vox else "."
         det = ("norm" if c.detection_normalized else "x") if c.r_detection else "."
         rew = (
-            vox, mark(c.r_oct), mark(c.r_linger), mark(c.linger_entropy), mark(c.r_min_speed),
-            mark(c.speed_off_in_fov), mark(c.r_shortest_path), det, mark(c.r_curiosity),
-            mark(c.icm), str(c.leaf_size),
-        )  # fmt: skip
+            vox,
+            mark(c.r_oct),
+            mark(c.r_linger),
+            mark(c.linger_entropy),
+            mark(c.r_min_speed),
+            mark(c.speed_off_in_fov),
+            mark(c.r_shortest_path),
+            det,
+            mark(c.r_curiosity),
+            mark(c.icm),
+            str(c.leaf_size),
+        )
         rew_rows.append(f"{base:<29}" + "".join(f"{r:<5}" for r in rew))
     return (
         "\n".join(r.rstrip() for r in obs_rows) + "\n\n" + "\n".join(r.rstrip() for r in rew_rows)

@@ -178,9 +178,11 @@ class OctovoxEnv(Env):
         agent = config.agent
         if bank is None:
             bank = build_bank(
-                config.scene, num_layouts=config.num_layouts, seed=config.bank_seed,
+                config.scene,
+                num_layouts=config.num_layouts,
+                seed=config.bank_seed,
                 respawn=config.respawn,
-            )  # fmt: skip
+            )
         elif config.respawn is not None and bool(config.respawn) != (bank.info.reserve_objects > 0):
             raise ValueError(
                 f"respawn={config.respawn!r} disagrees with the given bank's "
@@ -199,9 +201,12 @@ class OctovoxEnv(Env):
         d = config.drone
         self.top_speed = steady_speed(d.linear_drag, d.timestep, d.eta1 * d.move_speed)
         self.grid_cfg = config.grid or grid_lib.GridSensorConfig(
-            max_range=info.sensor_radius, variant=agent.grid_variant,
-            voxel_channel=agent.voxel_vision, ray=config.ray, sampling=config.grid_sampling,
-        )  # fmt: skip
+            max_range=info.sensor_radius,
+            variant=agent.grid_variant,
+            voxel_channel=agent.voxel_vision,
+            ray=config.ray,
+            sampling=config.grid_sampling,
+        )
         lat, lon = self.grid_cfg.cell_angles()
         self.fan_lat = jnp.asarray(np.deg2rad(lat), jnp.float32)
         self.fan_lon = jnp.asarray(np.deg2rad(lon), jnp.float32)
@@ -210,21 +215,32 @@ class OctovoxEnv(Env):
         self.linger_cfg = LingerConfig(leaf=float(agent.leaf_size))
         self.octree_dirs = octree_lib.fibonacci_directions(self.octree_cfg.num_rays)
         self.fan_needed = bool(
-            agent.grid_obs or agent.detector_obs or agent.curiosity_obs or agent.entropy_obs
-            or agent.r_curiosity or agent.r_detection or agent.linger_entropy
-            or agent.speed_off_in_fov or config.compute_fan
-        )  # fmt: skip
+            agent.grid_obs
+            or agent.detector_obs
+            or agent.curiosity_obs
+            or agent.entropy_obs
+            or agent.r_curiosity
+            or agent.r_detection
+            or agent.linger_entropy
+            or agent.speed_off_in_fov
+            or config.compute_fan
+        )
         # Object centres (f32[L, K, 3]) and voxel counts (i32[L, K]) for the oracle and the scoring.
         valid = np.asarray(bank.vox_valid)
         vox = np.asarray(bank.vox_pos)
         # Voxels that no line of sight reaches (pockets) start out scanned, so that "every voxel
         # scanned" is reachable; they are excluded from every count (sensors/visibility.py).
         scannable = bank_scannable(
-            np.asarray(bank.asset_grid), np.asarray(bank.asset_origin),
-            np.asarray(bank.asset_pitch), np.asarray(bank.obj_asset), valid,
-            min_height=drone_cfg.half_height, scanner=self.scanner_cfg, drone=drone_cfg,
+            np.asarray(bank.asset_grid),
+            np.asarray(bank.asset_origin),
+            np.asarray(bank.asset_pitch),
+            np.asarray(bank.obj_asset),
+            valid,
+            min_height=drone_cfg.half_height,
+            scanner=self.scanner_cfg,
+            drone=drone_cfg,
             world_pitch=info.pitch,
-        )  # fmt: skip
+        )
         # Voxels outside the chosen voxel set are handled like the unreachable ones: pre-scanned,
         # out of every count and of the voxel channel (docs/completion.md).
         scannable = scannable & bank_voxel_set(
@@ -363,7 +379,7 @@ class OctovoxEnv(Env):
                         "invalid_actions",
                     )
                 },
-            ),  # fmt: skip
+            ),
             key=k_next,
         )
 
@@ -434,9 +450,13 @@ class OctovoxEnv(Env):
             return jnp.arctan2(u[0] * d2[1] - u[1] * d2[0], jnp.dot(u, d2))
 
         return TargetAngles(
-            walk=signed(walk_dir), look=signed(heading), dist=dist,
-            speed_to_target=jnp.dot(vel, d2_unit), has_target=has, delta=delta,
-        )  # fmt: skip
+            walk=signed(walk_dir),
+            look=signed(heading),
+            dist=dist,
+            speed_to_target=jnp.dot(vel, d2_unit),
+            has_target=has,
+            delta=delta,
+        )
 
     def transition(self, core: OctovoxState, action: jax.Array, params: EnvParams) -> Outcome:
         """One decision without its observation: physics, scanner, maps, collisions, rewards and
@@ -458,9 +478,14 @@ class OctovoxEnv(Env):
         key, k_phys, k_scan = jax.random.split(core.key, 3)
         with jax.named_scope("physics"):
             drone, contact = self.drone.step(
-                core.drone, action, self.bank, core.layout, k_phys, params=params.drone,
+                core.drone,
+                action,
+                self.bank,
+                core.layout,
+                k_phys,
+                params=params.drone,
                 active=core.active,
-            )  # fmt: skip
+            )
         scan = self._scan_phase(core, drone, k_scan, params)
         maps = self._maps_phase(core, drone.pos, scan.active)
         hits = self._collision_phase(core, contact)
@@ -468,18 +493,29 @@ class OctovoxEnv(Env):
         steps, done, trunc = self._termination_phase(core, scan, hits)
         sums = self._accumulate(core, paid, maps, hits, invalid)
         core = core.replace(
-            drone=drone, steps=steps, active=scan.active, scanned=scan.scanned,
-            done_objects=scan.done_objects, octree=maps.octree, linger=maps.linger,
-            speed_hist=paid.speed_hist, goal_times=scan.goal_times, wall_contact=hits.wall,
-            sums=sums, key=key,
-        )  # fmt: skip
+            drone=drone,
+            steps=steps,
+            active=scan.active,
+            scanned=scan.scanned,
+            done_objects=scan.done_objects,
+            octree=maps.octree,
+            linger=maps.linger,
+            speed_hist=paid.speed_hist,
+            goal_times=scan.goal_times,
+            wall_contact=hits.wall,
+            sums=sums,
+            key=key,
+        )
         metrics = {f"reward/{t}": v for t, v in paid.terms.items()}
         with jax.named_scope("metrics"):
             metrics.update(self.episode_metrics(core))
         return Outcome(
-            core=core, reward=paid.reward, done=done.astype(jnp.float32),
-            truncation=trunc.astype(jnp.float32), metrics=metrics,
-        )  # fmt: skip
+            core=core,
+            reward=paid.reward,
+            done=done.astype(jnp.float32),
+            truncation=trunc.astype(jnp.float32),
+            metrics=metrics,
+        )
 
     def _scan_phase(
         self, core: OctovoxState, drone: DroneState, key: jax.Array, params: EnvParams
@@ -489,9 +525,17 @@ class OctovoxEnv(Env):
         info, bank = self.scene_info, self.bank
         with jax.named_scope("scanner"):
             scanned, newly = scan_lib.scan(
-                bank, self.accel, core.layout, drone.pos, drone.yaw, core.scanned, core.active,
-                key, self.scanner_cfg, success_prob=params.scanner_success_prob,
-            )  # fmt: skip
+                bank,
+                self.accel,
+                core.layout,
+                drone.pos,
+                drone.yaw,
+                core.scanned,
+                core.active,
+                key,
+                self.scanner_cfg,
+                success_prob=params.scanner_success_prob,
+            )
         n_scanned = jnp.sum(scanned, axis=-1) - self.pre_scanned[core.layout]  # i32[K]
         counts = self.vox_count[core.layout]
         thresh = self.config.episode.object_scanned_threshold
@@ -503,28 +547,47 @@ class OctovoxEnv(Env):
         active = core.active
         if info.mode == "sequential":
             # The next slot appears once every earlier slot is scanned.
-            first_open = jnp.min(jnp.where(present & ~done_objects, jnp.arange(info.max_objects),
-                                           info.max_objects))  # fmt: skip
+            first_open = jnp.min(
+                jnp.where(present & ~done_objects, jnp.arange(info.max_objects), info.max_objects)
+            )
             active = present & (jnp.arange(info.max_objects) <= first_open)
         elif self.respawn_on:
-            active = self._respawn(core.layout, active, done_objects, newly_done, goal_times,
-                                   core.steps + 1)  # fmt: skip
+            active = self._respawn(
+                core.layout, active, done_objects, newly_done, goal_times, core.steps + 1
+            )
         return _Scanning(
-            scanned=scanned, newly=newly, n_scanned=n_scanned, counts=counts, present=present,
-            done_objects=done_objects, goal_times=goal_times, active=active,
-        )  # fmt: skip
+            scanned=scanned,
+            newly=newly,
+            n_scanned=n_scanned,
+            counts=counts,
+            present=present,
+            done_objects=done_objects,
+            goal_times=goal_times,
+            active=active,
+        )
 
     def _maps_phase(self, core: OctovoxState, pos: jax.Array, active: jax.Array) -> _Maps:
         """The coverage octree (26 Fibonacci rays from the drone) and the linger counter."""
         with jax.named_scope("octree"):
             hit = cast_rays(
-                self.bank, self.accel, core.layout, pos, self.octree_dirs,
-                self.octree_cfg.look_radius, active, self.config.ray,
-            )  # fmt: skip
+                self.bank,
+                self.accel,
+                core.layout,
+                pos,
+                self.octree_dirs,
+                self.octree_cfg.look_radius,
+                active,
+                self.config.ray,
+            )
             octree, new_leaves = octree_lib.octree_update(
-                core.octree, pos, self.octree_dirs, hit.dist, hit.code > 0,
-                self.octree_cfg.look_radius, self.octree_cfg,
-            )  # fmt: skip
+                core.octree,
+                pos,
+                self.octree_dirs,
+                hit.dist,
+                hit.code > 0,
+                self.octree_cfg.look_radius,
+                self.octree_cfg,
+            )
         linger = linger_update(core.linger, pos, self.linger_cfg)
         t_n = linger_value(linger, self.linger_cfg)
         return _Maps(octree=octree, new_leaves=new_leaves, linger=linger, linger_t=t_n)
@@ -565,19 +628,34 @@ class OctovoxEnv(Env):
         e = ent_lib.class_density(core.buffer)
         s_lin = ent_lib.s_lin(e) if agent.linger_entropy else jnp.ones(())
         x = RewardInputs(
-            new_voxels=jnp.sum(scan.newly), new_leaves=maps.new_leaves,
+            new_voxels=jnp.sum(scan.newly),
+            new_leaves=maps.new_leaves,
             look_radius=jnp.asarray(self.octree_cfg.look_radius, jnp.float32),
-            collided=hits.collided, linger_t=maps.linger_t, s_lin=s_lin, class_density=e,
-            forward_input=action[0], speed_mean=jnp.mean(speed_hist),
+            collided=hits.collided,
+            linger_t=maps.linger_t,
+            s_lin=s_lin,
+            class_density=e,
+            forward_input=action[0],
+            speed_mean=jnp.mean(speed_hist),
             target_speed=params.target_speed,
-            voxels_in_view=core.voxels_in_view, walk_angle=angles.walk, look_angle=angles.look,
-            target_dist=angles.dist, speed_to_target=angles.speed_to_target,
-            has_target=angles.has_target, detections=core.detections,
-        )  # fmt: skip
+            voxels_in_view=core.voxels_in_view,
+            walk_angle=angles.walk,
+            look_angle=angles.look,
+            target_dist=angles.dist,
+            speed_to_target=angles.speed_to_target,
+            has_target=angles.has_target,
+            detections=core.detections,
+        )
         terms = reward_terms(x, params.reward, agent)
         reward = sum(terms.values())
-        return _Rewards(speed_hist=speed_hist, angles=angles, class_density=e, s_lin=s_lin,
-                        terms=terms, reward=reward)  # fmt: skip
+        return _Rewards(
+            speed_hist=speed_hist,
+            angles=angles,
+            class_density=e,
+            s_lin=s_lin,
+            terms=terms,
+            reward=reward,
+        )
 
     def _termination_phase(
         self, core: OctovoxState, scan: _Scanning, hits: _Collisions
@@ -656,11 +734,15 @@ class OctovoxEnv(Env):
         explorable = float(np.prod(self.scene_info.size))
         steps = jnp.maximum(core.steps, 1).astype(jnp.float32)
         s = core.sums
-        obj_frac = jnp.where(n_present > 0, jnp.minimum(objects / jnp.maximum(n_present, 1.0), 1.0),
-                             0.0)  # fmt: skip
+        obj_frac = jnp.where(
+            n_present > 0, jnp.minimum(objects / jnp.maximum(n_present, 1.0), 1.0), 0.0
+        )
         vol_frac = vol_true / explorable
-        f1 = jnp.where(obj_frac + vol_frac > 0, 2 * obj_frac * vol_frac /
-                       jnp.maximum(obj_frac + vol_frac, 1e-12), 0.0)  # fmt: skip
+        f1 = jnp.where(
+            obj_frac + vol_frac > 0,
+            2 * obj_frac * vol_frac / jnp.maximum(obj_frac + vol_frac, 1e-12),
+            0.0,
+        )
         ok = (objects > 0) & (vol_thesis > 0)
         inv = F1_THESIS_OBJECTS / jnp.where(ok, objects, 1.0) + F1_THESIS_VOLUME / jnp.where(
             ok, vol_thesis, 1.0
@@ -725,17 +807,28 @@ class OctovoxEnv(Env):
         if self.fan_needed:
             with jax.named_scope("fan"):
                 reading = grid_lib.grid_sensor(
-                    self.bank, self.accel, core.layout, drone.pos, drone.yaw, core.scanned,
-                    core.active, self.grid_cfg,
-                )  # fmt: skip
+                    self.bank,
+                    self.accel,
+                    core.layout,
+                    drone.pos,
+                    drone.yaw,
+                    core.scanned,
+                    core.active,
+                    self.grid_cfg,
+                )
             if agent.grid_obs:
                 obs["grid"] = reading.grid
             with jax.named_scope("detector"):
                 dets = det_lib.detect(
-                    reading.obj, reading.dist, self.fan_lon, self.fan_lat,
-                    self.bank.obj_class[core.layout], k_det, cfg.detector,
+                    reading.obj,
+                    reading.dist,
+                    self.fan_lon,
+                    self.fan_lat,
+                    self.bank.obj_class[core.layout],
+                    k_det,
+                    cfg.detector,
                     p_near=params.detector_p_near,
-                )  # fmt: skip
+                )
                 buffer = ent_lib.buffer_update(core.buffer, dets.label, dets.detected, cfg.entropy)
             detections = dets.count
             in_view = jnp.any(reading.vox >= 0)
@@ -749,7 +842,7 @@ class OctovoxEnv(Env):
             target_speed=params.target_speed / self.top_speed,
             octree=(
                 lambda: octree_lib.octree_obs(core.octree, drone.pos, drone.yaw, self.octree_cfg)
-            ),  # fmt: skip
+            ),
             linger=linger_value(core.linger, self.linger_cfg),
             walk_angle=angles.walk,
             look_angle=angles.look,
@@ -770,9 +863,13 @@ class OctovoxEnv(Env):
         # (under Brax's key, so that Brax's wrappers and trainers read it too).
         info = {**(info or {}), TRUNCATION: jnp.asarray(step.truncation, jnp.float32)}
         return State(
-            pipeline_state=core, obs=obs, reward=jnp.asarray(step.reward, jnp.float32),
-            done=jnp.asarray(step.done, jnp.float32), metrics=metrics, info=info,
-        )  # fmt: skip
+            pipeline_state=core,
+            obs=obs,
+            reward=jnp.asarray(step.reward, jnp.float32),
+            done=jnp.asarray(step.done, jnp.float32),
+            metrics=metrics,
+            info=info,
+        )
 
 
 class TargetAngles(NamedTuple):
@@ -867,7 +964,8 @@ def make_config(
     return EnvConfig(agent=agent_cfg, scene=scene, episode=episode, **env_kw)
 
 
-def make_env(agent: str | AgentConfig = "explorer-entropy-8", scene: str = "island-large",
-             **overrides: Any) -> OctovoxEnv:  # fmt: skip
+def make_env(
+    agent: str | AgentConfig = "explorer-entropy-8", scene: str = "island-large", **overrides: Any
+) -> OctovoxEnv:
     """``octovox_jax.make``: an unbatched Brax-API env (see ``make_config`` for overrides)."""
     return OctovoxEnv(make_config(agent, scene, **overrides))

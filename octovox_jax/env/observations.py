@@ -67,15 +67,17 @@ def own_obs(drone: DroneState, spawn: jax.Array, size: jax.Array, target_speed: 
     pos = drone.pos
     outside = jnp.any((pos < 0.0) | (pos >= size))
     diag = jnp.linalg.norm(size)
-    return jnp.concatenate([
-        jnp.full((1,), target_speed, jnp.float32),
-        squash(drone.lin_vel_body),
-        squash(drone.ang_vel),
-        drone.quat,
-        pos / size,
-        outside.astype(jnp.float32)[None],
-        (jnp.linalg.norm(pos - spawn) / diag)[None],
-    ])  # fmt: skip
+    return jnp.concatenate(
+        [
+            jnp.full((1,), target_speed, jnp.float32),
+            squash(drone.lin_vel_body),
+            squash(drone.ang_vel),
+            drone.quat,
+            pos / size,
+            outside.astype(jnp.float32)[None],
+            (jnp.linalg.norm(pos - spawn) / diag)[None],
+        ]
+    )
 
 
 def pigeon_obs(drone: DroneState, size: jax.Array) -> jax.Array:

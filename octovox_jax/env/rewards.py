@@ -54,9 +54,10 @@ def reward_terms(x: RewardInputs, p: RewardParams, agent: AgentConfig) -> dict[s
     vox = jnp.where(agent.vox_normalized, n / (2.0 + n), n * p.voxel_per_voxel * agent.vox_strength)
     leaves = x.new_leaves.astype(jnp.float32)
     oct_scale = jnp.where(
-        p.octree_by_look_radius > 0, p.octree_per_leaf / jnp.maximum(x.look_radius, 1e-6),
+        p.octree_by_look_radius > 0,
+        p.octree_per_leaf / jnp.maximum(x.look_radius, 1e-6),
         p.octree_per_leaf,
-    )  # fmt: skip
+    )
     err = jnp.maximum(x.target_speed - x.speed_mean, 0.0)
     min_speed = -p.min_speed * err / (2.0 + err)
     if agent.speed_off_in_fov:

@@ -160,9 +160,11 @@ class ScriptedController:
         inside = [(i >= 0) & (i < grid[a]) for a, i in enumerate(idx)]
         clipped = [jnp.clip(i, 0, grid[a] - 1) for a, i in enumerate(idx)]
         codes = bank.occ[
-            core.layout, clipped[0][:, None, None], clipped[1][None, :, None],
+            core.layout,
+            clipped[0][:, None, None],
+            clipped[1][None, :, None],
             clipped[2][None, None, :],
-        ].astype(jnp.int32)  # fmt: skip
+        ].astype(jnp.int32)
         # Beyond the grid's sides is outside the scene (solid); below it is the ground (MJX's),
         # above it open sky.
         out_xy = ~(inside[0][:, None, None] & inside[1][None, :, None])
@@ -177,9 +179,9 @@ class ScriptedController:
         gz = jnp.maximum(lo[2] - (pos[2] + h), 0.0) - jnp.maximum(
             (pos[2] - h) - (lo[2] + pitch), 0.0
         )
-        g = jnp.stack(jnp.broadcast_arrays(
-            gx[:, None, None], gy[None, :, None], gz[None, None, :]), axis=-1
-        ).reshape(-1, 3)  # fmt: skip
+        g = jnp.stack(
+            jnp.broadcast_arrays(gx[:, None, None], gy[None, :, None], gz[None, None, :]), axis=-1
+        ).reshape(-1, 3)
         dist = jnp.linalg.norm(g, axis=-1)
         clear = jnp.where(occupied.reshape(-1), dist - d.radius, jnp.inf)
         away = -g / jnp.maximum(dist, 1e-6)[:, None]

@@ -145,8 +145,15 @@ def prepare(spec: EvalSpec) -> Prepared:
         policy = scripted_policy(env)
     else:
         policy = random_policy(env.action_size)
-    return Prepared(env=env, policy=policy, label=label, agent=agent, scene=scene,
-                    max_steps=env.config.episode.max_steps, run=run)  # fmt: skip
+    return Prepared(
+        env=env,
+        policy=policy,
+        label=label,
+        agent=agent,
+        scene=scene,
+        max_steps=env.config.episode.max_steps,
+        run=run,
+    )
 
 
 def bookkeeping(test: str | None, roll: RolloutResult, dt: float) -> dict[str, Any]:
@@ -191,9 +198,11 @@ def evaluate(spec: EvalSpec, progress=None, prepared: Prepared | None = None) ->
     """
     p = prepared or prepare(spec)
     cfg = RolloutConfig(
-        num_episodes=spec.num_episodes, seed=spec.seed, chunk=spec.chunk,
+        num_episodes=spec.num_episodes,
+        seed=spec.seed,
+        chunk=spec.chunk,
         stop_at_full_coverage=spec.test == "env-goal",
-    )  # fmt: skip
+    )
     roll = run_rollout(p.env, p.policy, cfg, max_steps=p.max_steps, progress=progress)
     return make_result(spec, p, roll)
 

@@ -294,13 +294,25 @@ def obj_goal_summary(per_episode: Mapping[str, np.ndarray]) -> dict[str, dict]:
     """
     out: dict[str, dict] = {}
     g = per_episode["goal_step"].shape[1]
-    per_goal = ("time_to_goal", "time_at_goal", "path_to_goal", "goal_meters", "s_per_m",
-                "s_per_m_path")  # fmt: skip
+    per_goal = (
+        "time_to_goal",
+        "time_at_goal",
+        "path_to_goal",
+        "goal_meters",
+        "s_per_m",
+        "s_per_m_path",
+    )
     for name in per_goal:
         for i in range(g):
             out[f"{name}_{i + 1}"] = summarize(per_episode[name][:, i])
-    for name in ("total_time", "avg_time_to_goal", "avg_s_per_m", "avg_s_per_m_path",
-                 "total_s_per_m", "total_s_per_m_path"):  # fmt: skip
+    for name in (
+        "total_time",
+        "avg_time_to_goal",
+        "avg_s_per_m",
+        "avg_s_per_m_path",
+        "total_s_per_m",
+        "total_s_per_m_path",
+    ):
         out[name] = summarize(per_episode[name])
     out["goals_reached"] = summarize(per_episode["goals_reached"].astype(np.float64))
     for i in range(g):

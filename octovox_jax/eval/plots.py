@@ -46,8 +46,9 @@ def plot_coverage(result: dict, path: str | Path) -> Path:
     cov = np.concatenate([np.zeros((1, cov.shape[1])), cov], 0)
     mean = cov.mean(axis=1)
     obj = result["test"] == "obj-goal"
-    fig, axes = plt.subplots(2 if obj else 1, 1, figsize=(9, 7 if obj else 5), dpi=110,
-                             squeeze=False, sharex=True)  # fmt: skip
+    fig, axes = plt.subplots(
+        2 if obj else 1, 1, figsize=(9, 7 if obj else 5), dpi=110, squeeze=False, sharex=True
+    )
     ax = axes[0, 0]
     ax.plot(t, cov, color="#9ecae1", lw=0.7, alpha=0.7)
     ax.plot(t, mean, color="#08519c", lw=2.2, label=f"mean of {cov.shape[1]} episodes")
@@ -57,12 +58,19 @@ def plot_coverage(result: dict, path: str | Path) -> Path:
         hit = np.flatnonzero(mean >= pct - 1e-4)
         if hit.size:
             ax.plot(t[hit[0]], pct, "o", color="#e6550d", ms=5, zorder=3)
-            ax.annotate(f"{pct:.0f}%: {t[hit[0]]:.0f} s", (t[hit[0]], pct), xytext=(4, -10),
-                        textcoords="offset points", fontsize=7, color="#a63603")  # fmt: skip
+            ax.annotate(
+                f"{pct:.0f}%: {t[hit[0]]:.0f} s",
+                (t[hit[0]], pct),
+                xytext=(4, -10),
+                textcoords="offset points",
+                fontsize=7,
+                color="#a63603",
+            )
     ax.set_ylim(0, 102)
     ax.set_ylabel("lower-half coverage (%)")
-    ax.set_title(f"{result['label']}: {result['test']} on {result['scene']} "
-                 f"(agent {result['agent']})")  # fmt: skip
+    ax.set_title(
+        f"{result['label']}: {result['test']} on {result['scene']} (agent {result['agent']})"
+    )
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.2)
     if obj:
@@ -102,11 +110,17 @@ def map_objects(result: dict) -> list[dict]:
         can = valid[k] & ~pre[k]
         n_scanned, total = int((scanned[k] & can).sum()), int(can.sum())
         pct = 100.0 * n_scanned / total if total else 0.0
-        out.append({
-            "slot": int(k), "number": int(k) + 1, "label": VOC_CLASSES[cls[k]],
-            "shown": bool(active[k] or done[k] or not reserve[k]),
-            "scanned": n_scanned, "total": total, "pct": pct,
-        })  # fmt: skip
+        out.append(
+            {
+                "slot": int(k),
+                "number": int(k) + 1,
+                "label": VOC_CLASSES[cls[k]],
+                "shown": bool(active[k] or done[k] or not reserve[k]),
+                "scanned": n_scanned,
+                "total": total,
+                "pct": pct,
+            }
+        )
     return out
 
 
@@ -134,8 +148,15 @@ def map_figure(result: dict) -> plt.Figure:
     leaf = np.asarray(trace.octree.leaf)
     cols = leaf.max(axis=2)
     lx, ly = leaf.shape[0] * env.octree_cfg.leaf, leaf.shape[1] * env.octree_cfg.leaf
-    ax.imshow(cols.T, origin="lower", extent=(0, lx, 0, ly), cmap=ListedColormap(LEAF_COLORS),
-              vmin=-0.5, vmax=len(LEAF_COLORS) - 0.5, interpolation="nearest")  # fmt: skip
+    ax.imshow(
+        cols.T,
+        origin="lower",
+        extent=(0, lx, 0, ly),
+        cmap=ListedColormap(LEAF_COLORS),
+        vmin=-0.5,
+        vmax=len(LEAF_COLORS) - 0.5,
+        interpolation="nearest",
+    )
     # Leaf grid lines.
     edge = env.octree_cfg.leaf
     for x in np.arange(0, lx + 1e-6, edge):
@@ -152,8 +173,13 @@ def map_figure(result: dict) -> plt.Figure:
     rgba = np.zeros((nx, ny, 4))
     rgba[obst] = (0.35, 0.3, 0.25, 0.85)
     rgba[walls] = (0.0, 0.0, 0.0, 1.0)
-    ax.imshow(rgba.transpose(1, 0, 2), origin="lower", extent=(0, nx * p, 0, ny * p),
-              interpolation="nearest", zorder=2)  # fmt: skip
+    ax.imshow(
+        rgba.transpose(1, 0, 2),
+        origin="lower",
+        extent=(0, nx * p, 0, ny * p),
+        interpolation="nearest",
+        zorder=2,
+    )
 
     # Objects: scanned voxels green, unscanned red, never-scannable ones pale, objects that never
     # appeared grey; the percentage is over the scannable voxels, as the env counts them.
@@ -175,9 +201,15 @@ def map_figure(result: dict) -> plt.Figure:
         else:
             ax.scatter(v[~sc, 0], v[~sc, 1], s=ms, color="#d62728", marker="s", lw=0, zorder=3)
             ax.scatter(v[sc, 0], v[sc, 1], s=ms, color="#2ca02c", marker="s", lw=0, zorder=4)
-        ax.annotate(f"{obj['number']}: {obj['label']} {obj['pct']:.0f}%", centre[k, :2],
-                    xytext=(7, 7), textcoords="offset points", fontsize=8, weight="bold",
-                    zorder=6)  # fmt: skip
+        ax.annotate(
+            f"{obj['number']}: {obj['label']} {obj['pct']:.0f}%",
+            centre[k, :2],
+            xytext=(7, 7),
+            textcoords="offset points",
+            fontsize=8,
+            weight="bold",
+            zorder=6,
+        )
 
     # Trajectory (decision poses), coloured by simulated time.
     n = int(trace.steps)
@@ -194,8 +226,10 @@ def map_figure(result: dict) -> plt.Figure:
     ax.plot(*pos[-1, :2], marker="X", color="#9467bd", ms=9, mec="k", zorder=7)
 
     known = 100.0 * float((leaf != octree_lib.UNKNOWN).mean())
-    handles = [Patch(facecolor=c, edgecolor="#999999", label=nm)
-               for c, nm in zip(LEAF_COLORS, LEAF_NAMES, strict=True)]  # fmt: skip
+    handles = [
+        Patch(facecolor=c, edgecolor="#999999", label=nm)
+        for c, nm in zip(LEAF_COLORS, LEAF_NAMES, strict=True)
+    ]
     handles += [
         Patch(color="#2ca02c", label="scanned voxels"),
         Patch(color="#d62728", label="unscanned voxels"),

@@ -248,11 +248,20 @@ def load_run(run_dir: str | os.PathLike) -> LoadedRun:
             f"observations {sizes}: {e}"
         ) from e
     return LoadedRun(
-        path=path, name=path.name, agent=str(agent), scene=str(scene), env_overrides=overrides,
-        network=network, action_clip=clip, actor_params=actor_params, checkpoint=ckpt,
-        step=int(meta.get("step", 0)), observation_size=sizes, algorithm=algorithm,
+        path=path,
+        name=path.name,
+        agent=str(agent),
+        scene=str(scene),
+        env_overrides=overrides,
+        network=network,
+        action_clip=clip,
+        actor_params=actor_params,
+        checkpoint=ckpt,
+        step=int(meta.get("step", 0)),
+        observation_size=sizes,
+        algorithm=algorithm,
         config=dict(_get(merged, "config") or {}),
-    )  # fmt: skip
+    )
 
 
 def test_overrides(run: LoadedRun) -> dict:

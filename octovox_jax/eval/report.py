@@ -72,14 +72,22 @@ def _pm(summary: dict, key: str, digits: int = 2) -> str:
 # ------------------------------------------------------------------------------------ tables
 
 OBJ_COLUMNS = (
-    "Method", "Avg. Time to Goal #1", "Avg. Time to Goal #2", "Avg. Time to Goal #3",
-    "Avg. Time to Goal", "Avg. Total Time", "Avg. s/m btw. Goals", "Avg. s/m (path flown)",
-    "Reached #1/#2/#3", "Episodes",
-)  # fmt: skip
+    "Method",
+    "Avg. Time to Goal #1",
+    "Avg. Time to Goal #2",
+    "Avg. Time to Goal #3",
+    "Avg. Time to Goal",
+    "Avg. Total Time",
+    "Avg. s/m btw. Goals",
+    "Avg. s/m (path flown)",
+    "Reached #1/#2/#3",
+    "Episodes",
+)
 ENV_COLUMNS = (
-    ("Method",) + tuple(f"TTC {int(round(100 * lv))}%" for lv in COVERAGE_LEVELS)
+    ("Method",)
+    + tuple(f"TTC {int(round(100 * lv))}%" for lv in COVERAGE_LEVELS)
     + ("Final Coverage %", "Episodes")
-)  # fmt: skip
+)
 INDEPTH = (
     # (column, metric key, digits). The thesis' Tables 4.3-4.5 columns first, in their order
     # (episode length %, objects scanned, F1, leaf nodes visited and %, visited volume), then ours.
@@ -179,8 +187,16 @@ def metrics_markdown(result: dict) -> str:
     """Every in-depth metric of one evaluation: mean, std, min, max, n."""
     rows = []
     for k, s in sorted(result["metrics"].items()):
-        rows.append([k, _fmt(s["mean"], 3), _fmt(s["std"], 3), _fmt(s["min"], 3),
-                     _fmt(s["max"], 3), f"{s['n']}/{s['of']}"])  # fmt: skip
+        rows.append(
+            [
+                k,
+                _fmt(s["mean"], 3),
+                _fmt(s["std"], 3),
+                _fmt(s["min"], 3),
+                _fmt(s["max"], 3),
+                f"{s['n']}/{s['of']}",
+            ]
+        )
     return markdown(("metric", "mean", "std", "min", "max", "n"), rows)
 
 
@@ -203,8 +219,9 @@ def _per_episode_columns(result: dict) -> dict[str, np.ndarray]:
             cols[k] = a
         else:
             for j in range(a.shape[1]):
-                suffix = (f"{int(round(100 * COVERAGE_LEVELS[j]))}" if k.startswith("ttc")
-                          else f"{j + 1}")  # fmt: skip
+                suffix = (
+                    f"{int(round(100 * COVERAGE_LEVELS[j]))}" if k.startswith("ttc") else f"{j + 1}"
+                )
                 cols[f"{k}_{suffix}"] = a[:, j]
     for k, v in result["metrics_per_episode"].items():
         cols[f"metric/{k}"] = np.asarray(v)
@@ -293,10 +310,30 @@ def write_comparison(results: Sequence[dict], out_dir: str | Path) -> list[Path]
             w.writerow(["" if c == "-" else c for c in r])
     paths.append(p)
     p = out / "comparison.json"
-    p.write_text(json.dumps(to_jsonable({
-        "test": test,
-        "runs": [{k: r[k] for k in ("label", "agent", "scene", "run_dir", "episodes", "summary",
-                                    "metrics")} for r in results],
-    }), indent=1))  # fmt: skip
+    p.write_text(
+        json.dumps(
+            to_jsonable(
+                {
+                    "test": test,
+                    "runs": [
+                        {
+                            k: r[k]
+                            for k in (
+                                "label",
+                                "agent",
+                                "scene",
+                                "run_dir",
+                                "episodes",
+                                "summary",
+                                "metrics",
+                            )
+                        }
+                        for r in results
+                    ],
+                }
+            ),
+            indent=1,
+        )
+    )
     paths.append(p)
     return paths

@@ -158,10 +158,13 @@ class Evaluator:
         state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.cfg.num_episodes))
         e = self.cfg.num_episodes
         return Carry(
-            state=state, alive=jnp.ones((e,), bool), path=jnp.zeros((e,)),
+            state=state,
+            alive=jnp.ones((e,), bool),
+            path=jnp.zeros((e,)),
             coverage=self._coverage(state.pipeline_state),
-            scan_step=jnp.full(state.pipeline_state.scanned.shape[1:], -1, jnp.int32), key=k_pol,
-        )  # fmt: skip
+            scan_step=jnp.full(state.pipeline_state.scanned.shape[1:], -1, jnp.int32),
+            key=k_pol,
+        )
 
     def _coverage(self, core: OctovoxState) -> jax.Array:
         cov = lambda o: octree_lib.lower_half_coverage(o, self.env.octree_cfg)
@@ -203,8 +206,14 @@ class Evaluator:
         tr = cfg.trace_episode
         fresh = fcore.scanned[tr] & (carry.scan_step < 0)
         scan_step = jnp.where(fresh, fcore.steps[tr], carry.scan_step)
-        nxt = Carry(state=state, alive=alive & ~done, path=path, coverage=coverage,
-                    scan_step=scan_step, key=key)  # fmt: skip
+        nxt = Carry(
+            state=state,
+            alive=alive & ~done,
+            path=path,
+            coverage=coverage,
+            scan_step=scan_step,
+            key=key,
+        )
         return nxt, log
 
     def _chunk_fn(self, carry: Carry) -> tuple[Carry, StepLog]:
@@ -231,11 +240,16 @@ class Evaluator:
             el = time.perf_counter() - t0
             rate = self._rate(done_dec, el, compile_s)
             if progress is not None:
-                progress({
-                    "decisions": min(done_dec, self.max_steps), "max_steps": self.max_steps,
-                    "episodes_done": int((~alive).sum()), "episodes": cfg.num_episodes,
-                    "elapsed": el, "rate": rate,
-                })  # fmt: skip
+                progress(
+                    {
+                        "decisions": min(done_dec, self.max_steps),
+                        "max_steps": self.max_steps,
+                        "episodes_done": int((~alive).sum()),
+                        "episodes": cfg.num_episodes,
+                        "elapsed": el,
+                        "rate": rate,
+                    }
+                )
             if not alive.any():
                 break
         seconds = time.perf_counter() - t0

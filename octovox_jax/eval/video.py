@@ -299,13 +299,13 @@ def write_gif(frames: np.ndarray, fps: int, path: str | Path) -> Path:
 
     path = Path(path)
     images = [Image.fromarray(f) for f in frames]
-    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps),
-                   loop=0)  # fmt: skip
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     return path
 
 
-def try_render(result: dict, path: str | Path, seconds: float = 60.0, fps: int = 10,
-               view: str = "auto") -> str:  # fmt: skip
+def try_render(
+    result: dict, path: str | Path, seconds: float = 60.0, fps: int = 10, view: str = "auto"
+) -> str:
     """Write the episode's GIF to ``path``; returns a one-line message (what was written, or why
     nothing was).
 
@@ -326,8 +326,10 @@ def try_render(result: dict, path: str | Path, seconds: float = 60.0, fps: int =
         except Exception as e:  # noqa: BLE001 - any GL failure means "no backend here"
             why = _first_line(e)
             if view == "3d":
-                return (f"video skipped: no OpenGL backend for MuJoCo's offscreen renderer "
-                        f"({why}; {GL_INSTALL}, or MUJOCO_GL=osmesa with libosmesa6)")  # fmt: skip
+                return (
+                    f"video skipped: no OpenGL backend for MuJoCo's offscreen renderer "
+                    f"({why}; {GL_INSTALL}, or MUJOCO_GL=osmesa with libosmesa6)"
+                )
     if view == "map" or why is not None:
         try:
             frames, fps = map_frames(result, seconds, fps)

@@ -25,14 +25,22 @@ DEFAULT_REPORT = runner.REPO / "experiments" / "REPORT.md"
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m octovox_jax.experiments", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = argparse.ArgumentParser(
+        prog="python -m octovox_jax.experiments",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="train and evaluate rows")
-    r.add_argument("rows", nargs="+",
-                   help="row names, thesis tables (e.g. 4.5), 'ablations' or 'all'")  # fmt: skip
-    r.add_argument("--max-minutes", type=float, default=None,
-                   help="stop cleanly before this many minutes have passed")  # fmt: skip
+    r.add_argument(
+        "rows", nargs="+", help="row names, thesis tables (e.g. 4.5), 'ablations' or 'all'"
+    )
+    r.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="stop cleanly before this many minutes have passed",
+    )
     r.add_argument("--force", action="store_true", help="redo rows that have a result")
     r.add_argument(
         "--eval-reserve",
@@ -52,12 +60,21 @@ def _parser() -> argparse.ArgumentParser:
         help="override the rows' seed count (trained together in one program)",
     )
     r.add_argument("--episodes", type=int, default=None, help="override the rows' episodes")
-    r.add_argument("--total-steps", type=int, default=None,
-                   help="override the rows' budget (for CPU-scale checks)")  # fmt: skip
+    r.add_argument(
+        "--total-steps",
+        type=int,
+        default=None,
+        help="override the rows' budget (for CPU-scale checks)",
+    )
     r.add_argument("--num-envs", type=int, default=None, help="override the rows' env count")
     r.add_argument("--scene", default=None, help="override the rows' scene")
-    r.add_argument("--eval-steps", type=int, nargs="+", default=None,
-                   help="override the rows' evaluation episode lengths (decisions)")  # fmt: skip
+    r.add_argument(
+        "--eval-steps",
+        type=int,
+        nargs="+",
+        default=None,
+        help="override the rows' evaluation episode lengths (decisions)",
+    )
     r.add_argument(
         "--darpa",
         nargs="+",
@@ -96,8 +113,10 @@ def main(argv: list[str] | None = None) -> int:
                 else f"{r.agent} on {r.scene}, {r.seeds} seed(s), {r.total_steps:,} steps"
             )
             darpa = f", DARPA {'+'.join(r.darpa)}" if r.darpa else ""
-            print(f"{r.name:34s} table {'/'.join(r.tables):12s} {what}{darpa}"
-                  f"{'  ' + r.note if r.note else ''}")  # fmt: skip
+            print(
+                f"{r.name:34s} table {'/'.join(r.tables):12s} {what}{darpa}"
+                f"{'  ' + r.note if r.note else ''}"
+            )
         return 0
     if args.cmd == "report":
         out = runner_report(args.results, args.out)
@@ -123,8 +142,10 @@ def main(argv: list[str] | None = None) -> int:
                 )
             )
             print(f"{r.name:34s} {when}")
-        print(f"rest: ~{total / 60:.1f} GPU minutes at the measured rates (rows without a "
-              f"measured rate at their seed count are not counted)")  # fmt: skip
+        print(
+            f"rest: ~{total / 60:.1f} GPU minutes at the measured rates (rows without a "
+            f"measured rate at their seed count are not counted)"
+        )
         return 0
     try:
         selected = _select(args.rows)
@@ -145,17 +166,26 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     import dataclasses
 
-    changes = {k: v for k, v in (("seeds", args.seeds), ("episodes", args.episodes),
-                                 ("total_steps", args.total_steps),
-                                 ("num_envs", args.num_envs), ("scene", args.scene),
-                                 ("eval_steps", tuple(args.eval_steps or ()) or None))
-               if v is not None}  # fmt: skip
+    changes = {
+        k: v
+        for k, v in (
+            ("seeds", args.seeds),
+            ("episodes", args.episodes),
+            ("total_steps", args.total_steps),
+            ("num_envs", args.num_envs),
+            ("scene", args.scene),
+            ("eval_steps", tuple(args.eval_steps or ()) or None),
+        )
+        if v is not None
+    }
     if args.darpa is not None:
         tests = () if args.darpa == ["none"] else tuple(args.darpa)
         bad = [t for t in tests if t not in ("obj-goal", "env-goal")]
         if bad:
-            print(f"error: unknown DARPA test {bad[0]!r}; valid: obj-goal, env-goal, none",
-                  file=sys.stderr)  # fmt: skip
+            print(
+                f"error: unknown DARPA test {bad[0]!r}; valid: obj-goal, env-goal, none",
+                file=sys.stderr,
+            )
             return 2
         changes["darpa"] = tests
     t_start = time.time()
@@ -179,12 +209,21 @@ def main(argv: list[str] | None = None) -> int:
             if not math.isnan(est) and est > left:
                 print(f"{row.name}: not started, needs ~{est / 60:.1f} min, {left / 60:.1f} left")
                 continue
-        print(f"{row.name}: running ({row.agent} on {row.scene}, {row.seeds} seed(s), "
-              f"{row.total_steps:,} steps)", flush=True)  # fmt: skip
-        status = runner.run_row(row, args.results, args.runs, deadline, args.force,
-                                log=lambda s: print(s, flush=True),
-                                eval_reserve_s=args.eval_reserve,
-                                export_dir=args.export_policies)  # fmt: skip
+        print(
+            f"{row.name}: running ({row.agent} on {row.scene}, {row.seeds} seed(s), "
+            f"{row.total_steps:,} steps)",
+            flush=True,
+        )
+        status = runner.run_row(
+            row,
+            args.results,
+            args.runs,
+            deadline,
+            args.force,
+            log=lambda s: print(s, flush=True),
+            eval_reserve_s=args.eval_reserve,
+            export_dir=args.export_policies,
+        )
         print(f"{row.name}: {status}", flush=True)
         if status in ("interrupted", "partial"):
             return 0

@@ -48,34 +48,83 @@ def _best(row: str, others: tuple[str, ...], metric: str, **kw) -> tuple[Compari
 
 
 CLAIMS = (
-    Claim("C1", "voxel-aware agents scan far more objects than blind ones", "4.1 vs 4.2",
-          (Comparison("voxel-entropy++100-nospeed", "blind-agent-voxel", "objects_scanned"),
-           Comparison("voxel++100-nospeed", "blind-agent-voxel", "objects_scanned"))),
-    Claim("C2", "octree rewards make agents explore", "4.3 vs 4.4",
-          (Comparison("octree-4", "random", "leaves_visited"),)),
-    Claim("C3", "the entropy-modulated linger penalty helps: voxel-entropy++100-nospeed is the "
-          "best of Table 4.1", "4.1",
-          _best("voxel-entropy++100-nospeed", ("voxel++100-nospeed", "voxel++100-nospeed-nolinger",
-                                                "voxel++025"), "objects_scanned")),
-    Claim("C4", "explorer-entropy-8 has the best F1 of the mixed agents and is the fastest in "
-          "DARPA obj-goal", "4.5, 4.7",
-          _best("explorer-entropy-8", ("explorer-entropy-4", "explorer-entropy-16",
-                                       "explorer-entropy-8-nolinger"), "f1_thesis")
-          + _best("explorer-entropy-8", ("voxel-entropy++100-nospeed", "voxel++100-nospeed"),
-                  "avg_time_to_goal", source="darpa:obj-goal", lower_is_better=True)),
-    Claim("C5", "the panoramic sensor beats the 55-degree camera", "4.11",
-          (Comparison("explorer-8", "ev_smallcam.explorer-8", "objects_scanned"),
-           Comparison("explorer-8", "ev_smallcam.explorer-8", "f1_thesis"))),
-    Claim("C6", "PPO beats SAC at equal env steps and trains faster per step", "4.12",
-          (Comparison("explorer-8", "explorer-8-sac", "objects_scanned"),
-           Comparison("voxel++100-nospeed-nolinger", "voxel++100-nospeed-nolinger-sac",
-                      "objects_scanned"),
-           Comparison("octree-16-constrained-pigeon", "octree-16-constrained-pigeon-sac",
-                      "visited_volume_thesis"),
-           Comparison("explorer-8", "explorer-8-sac", "steps_per_s", source="rate"))),
-    Claim("C7", "removing the min-speed penalty (-nospeed) helps", "4.1",
-          (Comparison("voxel++100-nospeed", "voxel++100", "objects_scanned"),)),
-)  # fmt: skip
+    Claim(
+        "C1",
+        "voxel-aware agents scan far more objects than blind ones",
+        "4.1 vs 4.2",
+        (
+            Comparison("voxel-entropy++100-nospeed", "blind-agent-voxel", "objects_scanned"),
+            Comparison("voxel++100-nospeed", "blind-agent-voxel", "objects_scanned"),
+        ),
+    ),
+    Claim(
+        "C2",
+        "octree rewards make agents explore",
+        "4.3 vs 4.4",
+        (Comparison("octree-4", "random", "leaves_visited"),),
+    ),
+    Claim(
+        "C3",
+        "the entropy-modulated linger penalty helps: voxel-entropy++100-nospeed is the "
+        "best of Table 4.1",
+        "4.1",
+        _best(
+            "voxel-entropy++100-nospeed",
+            ("voxel++100-nospeed", "voxel++100-nospeed-nolinger", "voxel++025"),
+            "objects_scanned",
+        ),
+    ),
+    Claim(
+        "C4",
+        "explorer-entropy-8 has the best F1 of the mixed agents and is the fastest in "
+        "DARPA obj-goal",
+        "4.5, 4.7",
+        _best(
+            "explorer-entropy-8",
+            ("explorer-entropy-4", "explorer-entropy-16", "explorer-entropy-8-nolinger"),
+            "f1_thesis",
+        )
+        + _best(
+            "explorer-entropy-8",
+            ("voxel-entropy++100-nospeed", "voxel++100-nospeed"),
+            "avg_time_to_goal",
+            source="darpa:obj-goal",
+            lower_is_better=True,
+        ),
+    ),
+    Claim(
+        "C5",
+        "the panoramic sensor beats the 55-degree camera",
+        "4.11",
+        (
+            Comparison("explorer-8", "ev_smallcam.explorer-8", "objects_scanned"),
+            Comparison("explorer-8", "ev_smallcam.explorer-8", "f1_thesis"),
+        ),
+    ),
+    Claim(
+        "C6",
+        "PPO beats SAC at equal env steps and trains faster per step",
+        "4.12",
+        (
+            Comparison("explorer-8", "explorer-8-sac", "objects_scanned"),
+            Comparison(
+                "voxel++100-nospeed-nolinger", "voxel++100-nospeed-nolinger-sac", "objects_scanned"
+            ),
+            Comparison(
+                "octree-16-constrained-pigeon",
+                "octree-16-constrained-pigeon-sac",
+                "visited_volume_thesis",
+            ),
+            Comparison("explorer-8", "explorer-8-sac", "steps_per_s", source="rate"),
+        ),
+    ),
+    Claim(
+        "C7",
+        "removing the min-speed penalty (-nospeed) helps",
+        "4.1",
+        (Comparison("voxel++100-nospeed", "voxel++100", "objects_scanned"),),
+    ),
+)
 
 
 def _result(results: dict[str, dict], name: str) -> dict | None:
@@ -112,8 +161,13 @@ def compare(results: dict[str, dict], c: Comparison) -> dict:
         if not x or not y:
             return {"diff": None, "lo": None, "hi": None, "verdict": "not yet tested"}
         ratio = x[0] / y[0]
-        return {"diff": None, "ratio": ratio, "lo": None, "hi": None,
-                "verdict": "held" if ratio > 1 else "not held"}  # fmt: skip
+        return {
+            "diff": None,
+            "ratio": ratio,
+            "lo": None,
+            "hi": None,
+            "verdict": "held" if ratio > 1 else "not held",
+        }
     d = stats.diff_ci(per_seed(a, c.metric, c.source), per_seed(b, c.metric, c.source))
     return {**d, "verdict": stats.verdict(d, expect_positive=not c.lower_is_better)}
 
@@ -153,8 +207,12 @@ def claims_section(results: dict[str, dict]) -> str:
             verdicts.append(x["verdict"])
             where = "" if c.source == "eval" else f" ({c.source.replace('darpa:', 'DARPA ')})"
             sign = ", lower is better" if c.lower_is_better else ""
-            parts.append(f"`{c.row}` - `{c.other}` {c.metric}{where}{sign}: {_fmt(x)} "
-                         f"({x['verdict']})")  # fmt: skip
-        lines.append(f"| {claim.key}: {claim.text} | {claim.tables} | **{combine(verdicts)}** | "
-                     + "<br>".join(parts) + " |")  # fmt: skip
+            parts.append(
+                f"`{c.row}` - `{c.other}` {c.metric}{where}{sign}: {_fmt(x)} ({x['verdict']})"
+            )
+        lines.append(
+            f"| {claim.key}: {claim.text} | {claim.tables} | **{combine(verdicts)}** | "
+            + "<br>".join(parts)
+            + " |"
+        )
     return "\n".join(lines)

@@ -83,8 +83,9 @@ def evaluate_row(
         for r in runs:
             if r.agent != runs[0].agent:
                 raise ValueError(f"runs of one row must share their agent: {r.agent} != {agent}")
-        env = octovox_jax.make(runs[0].agent, scene=scene, **{**policy_lib.test_overrides(runs[0]),
-                                                               **ov})  # fmt: skip
+        env = octovox_jax.make(
+            runs[0].agent, scene=scene, **{**policy_lib.test_overrides(runs[0]), **ov}
+        )
         for r in runs:
             policy_lib.check_compatible(r, env, f"in-depth ({scene})")
         n_seeds = len(runs)
@@ -100,8 +101,9 @@ def evaluate_row(
     cfg = RolloutConfig(num_episodes=n_seeds * episodes, seed=seed, chunk=min(chunk, max_steps))
     t0 = time.perf_counter()
     roll = run_rollout(env, policy, cfg, max_steps=max_steps)
-    per_ep = {k: np.asarray(v, np.float64).reshape(n_seeds, episodes) for k, v in
-              roll.metrics.items()}  # fmt: skip
+    per_ep = {
+        k: np.asarray(v, np.float64).reshape(n_seeds, episodes) for k, v in roll.metrics.items()
+    }
     return {
         "per_seed": [{k: float(v[s].mean()) for k, v in per_ep.items()} for s in range(n_seeds)],
         "per_seed_sd": [{k: float(v[s].std()) for k, v in per_ep.items()} for s in range(n_seeds)],
@@ -122,12 +124,31 @@ EPISODE_KEYS = ("objects_scanned", "voxels_scanned", "leaves_visited", "episode_
 
 # The DARPA numbers kept per seed (means over that seed's episodes; missing ones left out).
 DARPA_KEYS = {
-    "obj-goal": ("time_to_goal_1", "time_to_goal_2", "time_to_goal_3", "avg_time_to_goal",
-                 "avg_s_per_m", "total_time", "goals_reached", "reached_goal_1",
-                 "reached_goal_2", "reached_goal_3"),
-    "env-goal": ("ttc_10", "ttc_20", "ttc_30", "ttc_50", "ttc_100", "final_coverage_pct",
-                 "reached_10", "reached_20", "reached_30", "reached_100"),
-}  # fmt: skip
+    "obj-goal": (
+        "time_to_goal_1",
+        "time_to_goal_2",
+        "time_to_goal_3",
+        "avg_time_to_goal",
+        "avg_s_per_m",
+        "total_time",
+        "goals_reached",
+        "reached_goal_1",
+        "reached_goal_2",
+        "reached_goal_3",
+    ),
+    "env-goal": (
+        "ttc_10",
+        "ttc_20",
+        "ttc_30",
+        "ttc_50",
+        "ttc_100",
+        "final_coverage_pct",
+        "reached_10",
+        "reached_20",
+        "reached_30",
+        "reached_100",
+    ),
+}
 
 
 def evaluate_darpa(
@@ -159,16 +180,22 @@ def evaluate_darpa(
         policy_lib.check_compatible(r, prep.env, test)
     n = len(runs)
     policy = stacked_policy(runs, prep.env, episodes)
-    cfg = RolloutConfig(num_episodes=n * episodes, seed=seed, chunk=min(chunk, prep.max_steps),
-                        stop_at_full_coverage=test == "env-goal")  # fmt: skip
+    cfg = RolloutConfig(
+        num_episodes=n * episodes,
+        seed=seed,
+        chunk=min(chunk, prep.max_steps),
+        stop_at_full_coverage=test == "env-goal",
+    )
     t0 = time.perf_counter()
     roll = run_rollout(prep.env, policy, cfg, max_steps=prep.max_steps)
     book = darpa.bookkeeping(test, roll, float(prep.env.config.drone.decision_dt))
     summarize = M.obj_goal_summary if test == "obj-goal" else M.env_goal_summary
     per_seed = []
     for s in range(n):
-        part = {k: np.asarray(v)[s * episodes:(s + 1) * episodes]
-                for k, v in book["per_episode"].items()}  # fmt: skip
+        part = {
+            k: np.asarray(v)[s * episodes : (s + 1) * episodes]
+            for k, v in book["per_episode"].items()
+        }
         summ = summarize(part)
         per_seed.append({k: summ[k]["mean"] for k in DARPA_KEYS[test] if k in summ})
     return {

@@ -33,17 +33,33 @@ _OBJECTS = ("length", "objects", "sd", "leaves", "collisions")
 _OCTREE = ("length", "leaves", "leaves_pct", "volume", "collisions")
 _MIXED = ("length", "objects", "f1_thesis", "f1", "volume", "collisions")
 TABLE_COLUMNS = {
-    "4.1": _OBJECTS, "4.2": _OBJECTS, "4.3": _OCTREE, "4.4": _OCTREE, "4.5": _MIXED,
-    "4.9": ("objects", "sd", "leaves", "volume", "collisions"), "4.11": _MIXED, "4.12": _MIXED,
-}  # fmt: skip
+    "4.1": _OBJECTS,
+    "4.2": _OBJECTS,
+    "4.3": _OCTREE,
+    "4.4": _OCTREE,
+    "4.5": _MIXED,
+    "4.9": ("objects", "sd", "leaves", "volume", "collisions"),
+    "4.11": _MIXED,
+    "4.12": _MIXED,
+}
 # DARPA columns: (title, key, digits) per test.
 DARPA_COLUMNS = {
-    "obj-goal": (("Time to Goal #1", "time_to_goal_1", 0), ("#2", "time_to_goal_2", 0),
-                 ("#3", "time_to_goal_3", 0), ("Avg. Time to Goal", "avg_time_to_goal", 0),
-                 ("Avg. s/m", "avg_s_per_m", 1), ("Goals Reached", "goals_reached", 2)),
-    "env-goal": (("TTC 10%", "ttc_10", 0), ("TTC 20%", "ttc_20", 0), ("TTC 30%", "ttc_30", 0),
-                 ("TTC 100%", "ttc_100", 0), ("Final Coverage %", "final_coverage_pct", 1)),
-}  # fmt: skip
+    "obj-goal": (
+        ("Time to Goal #1", "time_to_goal_1", 0),
+        ("#2", "time_to_goal_2", 0),
+        ("#3", "time_to_goal_3", 0),
+        ("Avg. Time to Goal", "avg_time_to_goal", 0),
+        ("Avg. s/m", "avg_s_per_m", 1),
+        ("Goals Reached", "goals_reached", 2),
+    ),
+    "env-goal": (
+        ("TTC 10%", "ttc_10", 0),
+        ("TTC 20%", "ttc_20", 0),
+        ("TTC 30%", "ttc_30", 0),
+        ("TTC 100%", "ttc_100", 0),
+        ("Final Coverage %", "final_coverage_pct", 1),
+    ),
+}
 DARPA_TABLES = {"4.7": "obj-goal", "4.8": "env-goal"}
 # The metric each table's plot shows: (our key, thesis key, axis label).
 PLOT_METRIC = {
@@ -172,16 +188,23 @@ def table_entries(results: dict[str, dict], table: str) -> list[dict]:
         if r is None:
             continue
         label = f"`{row.name}`" + (f" (= `{row.same_as}`)" if row.same_as else "")
-        out.append({**r, "label": label, "thesis": row.thesis_numbers,
-                    "darpa_thesis": row.darpa_thesis_numbers})  # fmt: skip
+        out.append(
+            {
+                **r,
+                "label": label,
+                "thesis": row.thesis_numbers,
+                "darpa_thesis": row.darpa_thesis_numbers,
+            }
+        )
     return out
 
 
 def table_groups() -> list[tuple[str, ...]]:
     """The thesis tables in order, those with the very same rows (4.9 and 4.10) merged."""
     groups: list[tuple[str, ...]] = []
-    members = {t: [r.name for r in ROWS.values() if not r.ablation_of and t in r.tables]
-               for t in tables()}  # fmt: skip
+    members = {
+        t: [r.name for r in ROWS.values() if not r.ablation_of and t in r.tables] for t in tables()
+    }
     for t in tables():
         if groups and members[groups[-1][-1]] == members[t]:
             groups[-1] = groups[-1] + (t,)
@@ -232,21 +255,29 @@ def render(results_dir: str | Path, plots: bool = True) -> str:
         parts += [row_table(entries, columns=TABLE_COLUMNS.get(group[0], tuple(COLUMNS))), ""]
         long = [e for e in entries if "5000" in e["summary"]]
         if long:
-            parts += ["Episodes of 5000 decisions (the other reading of the thesis' "
-                      "\"5,000 timesteps\"):", "",
-                      row_table(long, "5000", TABLE_COLUMNS.get(group[0], tuple(COLUMNS))),
-                      ""]  # fmt: skip
+            parts += [
+                'Episodes of 5000 decisions (the other reading of the thesis\' "5,000 timesteps"):',
+                "",
+                row_table(long, "5000", TABLE_COLUMNS.get(group[0], tuple(COLUMNS))),
+                "",
+            ]
     if any(r.get("ablation_of") for r in results.values()):
-        parts += ["## Ablations of the proposed method (one seed each unless stated)", "",
-                  ablation_table(results), ""]  # fmt: skip
+        parts += [
+            "## Ablations of the proposed method (one seed each unless stated)",
+            "",
+            ablation_table(results),
+            "",
+        ]
     missing = [n for n, r in ROWS.items() if not r.same_as and n not in results]
     if missing:
         parts += ["## Not run yet", "", ", ".join(f"`{n}`" for n in missing), ""]
     parts += ["## Where each number comes from", ""]
     for name, r in results.items():
         dev = r.get("device", "?")
-        parts.append(f"- `{name}`: {dev}, finished {r.get('finished', '?')}; "
-                     + "; ".join(f"`{c}`" for c in r.get("commands", [])))  # fmt: skip
+        parts.append(
+            f"- `{name}`: {dev}, finished {r.get('finished', '?')}; "
+            + "; ".join(f"`{c}`" for c in r.get("commands", []))
+        )
     return "\n".join(parts) + "\n"
 
 
@@ -295,13 +326,16 @@ def plot_tables(results_dir: str | Path, out_dir: str | Path) -> dict[str, Path]
         means = [b[1]["mean"] for b in bars]
         lows = [b[1]["lo"] if b[1].get("lo") is not None else b[1]["mean"] for b in bars]
         highs = [b[1]["hi"] if b[1].get("hi") is not None else b[1]["mean"] for b in bars]
-        err = [[m - lo for m, lo in zip(means, lows, strict=True)],
-               [hi - m for m, hi in zip(means, highs, strict=True)]]  # fmt: skip
+        err = [
+            [m - lo for m, lo in zip(means, lows, strict=True)],
+            [hi - m for m, hi in zip(means, highs, strict=True)],
+        ]
         ax.bar(xs, means, yerr=err, capsize=3, color="tab:blue", label="ours (95 % CI)")
         tx = [x for x in xs if bars[x][2] is not None]
         if tx:
-            ax.scatter(tx, [bars[x][2] for x in tx], marker="D", color="tab:red", zorder=3,
-                       label="thesis")  # fmt: skip
+            ax.scatter(
+                tx, [bars[x][2] for x in tx], marker="D", color="tab:red", zorder=3, label="thesis"
+            )
         ax.set_xticks(list(xs), [b[0] for b in bars], rotation=30, ha="right", fontsize=7)
         ax.set_ylabel(label)
         ax.set_title(f"Table {' and '.join(group)}")

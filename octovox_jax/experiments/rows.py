@@ -84,32 +84,52 @@ class Row:
 
 def _objects(length, objects, sd) -> tuple[tuple[str, float], ...]:
     """The thesis' object columns (Tables 4.1, 4.2)."""
-    return (("episode_length_pct", length), ("objects_scanned", objects),
-            ("objects_scanned_sd", sd))  # fmt: skip
+    return (
+        ("episode_length_pct", length),
+        ("objects_scanned", objects),
+        ("objects_scanned_sd", sd),
+    )
 
 
 def _octree(length, leaves, pct, volume) -> tuple[tuple[str, float], ...]:
     """The thesis' octree columns (Tables 4.3, 4.4)."""
-    return (("episode_length_pct", length), ("leaves_visited", leaves),
-            ("leaves_visited_pct", pct), ("visited_volume", volume))  # fmt: skip
+    return (
+        ("episode_length_pct", length),
+        ("leaves_visited", leaves),
+        ("leaves_visited_pct", pct),
+        ("visited_volume", volume),
+    )
 
 
 def _mixed(length, objects, f1, volume) -> tuple[tuple[str, float], ...]:
     """The thesis' mixed columns (Tables 4.5, 4.11; Table 4.12 has no F1)."""
-    cols = (("episode_length_pct", length), ("objects_scanned", objects), ("f1", f1),
-            ("visited_volume", volume))  # fmt: skip
+    cols = (
+        ("episode_length_pct", length),
+        ("objects_scanned", objects),
+        ("f1", f1),
+        ("visited_volume", volume),
+    )
     return tuple(c for c in cols if c[1] is not None)
 
 
 def _small(objects, sd, leaves, volume) -> tuple[tuple[str, float], ...]:
     """The thesis' small-island columns (Table 4.9: objects and SD; Table 4.10: leaves, volume)."""
-    return (("objects_scanned", objects), ("objects_scanned_sd", sd),
-            ("leaves_visited", leaves), ("visited_volume", volume))  # fmt: skip
+    return (
+        ("objects_scanned", objects),
+        ("objects_scanned_sd", sd),
+        ("leaves_visited", leaves),
+        ("visited_volume", volume),
+    )
 
 
 def _obj_goal(t1, t2, t3, avg, spm) -> tuple[str, tuple[tuple[str, float], ...]]:
-    cols = (("time_to_goal_1", t1), ("time_to_goal_2", t2), ("time_to_goal_3", t3),
-            ("avg_time_to_goal", avg), ("avg_s_per_m", spm))  # fmt: skip
+    cols = (
+        ("time_to_goal_1", t1),
+        ("time_to_goal_2", t2),
+        ("time_to_goal_3", t3),
+        ("avg_time_to_goal", avg),
+        ("avg_s_per_m", spm),
+    )
     return ("obj-goal", tuple(c for c in cols if c[1] is not None))
 
 
@@ -308,15 +328,28 @@ def _rows() -> dict[str, Row]:
 ROWS: dict[str, Row] = _rows()
 
 
-def add_ablation(base: str, name: str, note: str, train_args: tuple[str, ...] = (),
-                 env_overrides: tuple[tuple[str, Any], ...] = ()) -> Row:  # fmt: skip
+def add_ablation(
+    base: str,
+    name: str,
+    note: str,
+    train_args: tuple[str, ...] = (),
+    env_overrides: tuple[tuple[str, Any], ...] = (),
+) -> Row:
     """Register a one-seed row that changes one mechanism of ``base`` (returns it)."""
     b = ROWS[base]
     row = dataclasses.replace(
-        b, name=name, seeds=1, eval_steps=(1000,), train_args=b.train_args + train_args,
-        env_overrides=b.env_overrides + env_overrides, ablation_of=base, note=note, thesis=(),
-        darpa=(), darpa_thesis=(),
-    )  # fmt: skip
+        b,
+        name=name,
+        seeds=1,
+        eval_steps=(1000,),
+        train_args=b.train_args + train_args,
+        env_overrides=b.env_overrides + env_overrides,
+        ablation_of=base,
+        note=note,
+        thesis=(),
+        darpa=(),
+        darpa_thesis=(),
+    )
     ROWS[name] = row
     return row
 

@@ -41,9 +41,13 @@ DEFAULT_RESULTS = REPO / "experiments" / "results"
 DEFAULT_RUNS = Path("runs") / "experiments"
 # Learning-curve metrics kept from metrics.jsonl (at most CURVE_POINTS rows, evenly spaced).
 CURVE_KEYS = (
-    "episode/return", "episode/objects_scanned", "episode/voxels_scanned",
-    "episode/leaves_visited", "episode/collisions", "episode/length",
-)  # fmt: skip
+    "episode/return",
+    "episode/objects_scanned",
+    "episode/voxels_scanned",
+    "episode/leaves_visited",
+    "episode/collisions",
+    "episode/length",
+)
 CURVE_POINTS = 60
 # Seconds a row costs beyond its training steps (env build, compiles, evaluation), before any
 # row has measured its own.
@@ -78,11 +82,25 @@ def device_name() -> str:
 def train_command(row: Row, run_dir: Path, resume: bool) -> list[str]:
     """The ``train.py`` command line of a row."""
     cmd = [
-        sys.executable, str(REPO / "train.py"), "--agent", row.agent, "--scene", row.scene,
-        "--num-envs", str(row.num_envs), "--total-steps", str(row.total_steps),
-        "--seed", "0", "--num-seeds", str(row.seeds), "--out", str(run_dir),
-        "--no-tensorboard", *row.train_args,
-    ]  # fmt: skip
+        sys.executable,
+        str(REPO / "train.py"),
+        "--agent",
+        row.agent,
+        "--scene",
+        row.scene,
+        "--num-envs",
+        str(row.num_envs),
+        "--total-steps",
+        str(row.total_steps),
+        "--seed",
+        "0",
+        "--num-seeds",
+        str(row.seeds),
+        "--out",
+        str(run_dir),
+        "--no-tensorboard",
+        *row.train_args,
+    ]
     for k, v in row.env_overrides:
         cmd += ["--env-override", f"{k}={json.dumps(v)}"]
     if resume:
@@ -146,8 +164,9 @@ def train_row(row: Row, run_dir: Path, deadline: float | None, log=print) -> str
     cmd = train_command(row, run_dir, resume)
     log("$ " + shlex.join(cmd))
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=env)  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+    )
     interrupted = False
 
     def pump() -> None:  # the trainer's console, line by line, while the main thread keeps time
@@ -236,32 +255,48 @@ def run_row(
         for s, d in enumerate(seed_dirs(row, run_dir)):
             p = _progress(d)
             recs = _records(d)
-            train.append({
-                "seed": s, "env_steps": p.get("env_steps"), "steps_per_s": p.get("steps_per_s"),
-                "compile_s": p.get("compile_s"), "train_s": p.get("train_s"),
-                "init_s": p.get("init_s"), "peak_rss_gb": p.get("peak_rss_gb"),
-                "final_objects_scanned": _last_mean(recs, "episode/objects_scanned"),
-                "final_return": _last_mean(recs, "episode/return"),
-                "curve": _curve(recs),
-            })  # fmt: skip
+            train.append(
+                {
+                    "seed": s,
+                    "env_steps": p.get("env_steps"),
+                    "steps_per_s": p.get("steps_per_s"),
+                    "compile_s": p.get("compile_s"),
+                    "train_s": p.get("train_s"),
+                    "init_s": p.get("init_s"),
+                    "peak_rss_gb": p.get("peak_rss_gb"),
+                    "final_objects_scanned": _last_mean(recs, "episode/objects_scanned"),
+                    "final_return": _last_mean(recs, "episode/return"),
+                    "curve": _curve(recs),
+                }
+            )
     evals = {}
     for steps in row.eval_steps:
-        log(f"  [{row.name}] evaluating {row.seeds} seed(s) x {row.episodes} episodes of "
-            f"{steps} decisions")  # fmt: skip
+        log(
+            f"  [{row.name}] evaluating {row.seeds} seed(s) x {row.episodes} episodes of "
+            f"{steps} decisions"
+        )
         evals[str(steps)] = evaluate_row(
-            None if row.baseline else seed_dirs(row, run_dir), agent=row.agent, scene=row.scene,
-            episodes=row.episodes, max_steps=steps, overrides=dict(row.env_overrides),
+            None if row.baseline else seed_dirs(row, run_dir),
+            agent=row.agent,
+            scene=row.scene,
+            episodes=row.episodes,
+            max_steps=steps,
+            overrides=dict(row.env_overrides),
             baseline=row.baseline,
-        )  # fmt: skip
+        )
         ev = evals[str(steps)]
         objs = [s["objects_scanned"] for s in ev["per_seed"]]
-        log(f"  [{row.name}] {steps} decisions: objects scanned per seed "
-            + ", ".join(f"{o:.2f}" for o in objs) + f" ({ev['seconds']:.0f} s)")  # fmt: skip
+        log(
+            f"  [{row.name}] {steps} decisions: objects scanned per seed "
+            + ", ".join(f"{o:.2f}" for o in objs)
+            + f" ({ev['seconds']:.0f} s)"
+        )
     darpa_results = {}
     for test in row.darpa if row.baseline is None else ():
         log(f"  [{row.name}] DARPA {test}: {row.seeds} seed(s) x {row.darpa_episodes} episodes")
-        res = evaluate_darpa(seed_dirs(row, run_dir), test, episodes=row.darpa_episodes,
-                             max_steps=row.darpa_steps)  # fmt: skip
+        res = evaluate_darpa(
+            seed_dirs(row, run_dir), test, episodes=row.darpa_episodes, max_steps=row.darpa_steps
+        )
         res["summary"] = {
             k: stats.mean_ci([s[k] for s in res["per_seed"] if s.get(k) is not None])
             for k in res["per_seed"][0]
@@ -271,9 +306,13 @@ def run_row(
     cmds.append(
         f"python -m octovox_jax.experiments run {row.name}  # evaluation: {row.episodes} "
         f"episodes per seed at {', '.join(map(str, row.eval_steps))} decisions"
-        + (f"; DARPA {', '.join(row.darpa)}: {row.darpa_episodes} episodes per seed of "
-           f"{row.darpa_steps} decisions" if darpa_results else "")
-    )  # fmt: skip
+        + (
+            f"; DARPA {', '.join(row.darpa)}: {row.darpa_episodes} episodes per seed of "
+            f"{row.darpa_steps} decisions"
+            if darpa_results
+            else ""
+        )
+    )
     record = {
         "row": row.name,
         "agent": row.agent,
@@ -331,8 +370,11 @@ def export_policies(row: Row, run_dir: Path, dest: Path) -> list[Path]:
                 shutil.copy2(f, target / f.name)
         ckpt = ckpt_lib.latest_checkpoint(d)
         meta = ckpt_lib.read_metadata(ckpt)
-        keep = {f"leaf_{i:05d}" for i, leaf in enumerate(meta["leaves"])
-                if leaf["path"].startswith(ACTOR_PREFIX)}  # fmt: skip
+        keep = {
+            f"leaf_{i:05d}"
+            for i, leaf in enumerate(meta["leaves"])
+            if leaf["path"].startswith(ACTOR_PREFIX)
+        }
         c_out = target / "checkpoints" / ckpt.name
         c_out.mkdir(parents=True, exist_ok=True)
         with np.load(ckpt / "state.npz") as npz:

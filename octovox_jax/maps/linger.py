@@ -57,8 +57,9 @@ def linger_init(pos: jax.Array, cfg: LingerConfig) -> LingerState:
         pos: f32[3] spawn position, metres.
         cfg: linger config.
     """
-    return LingerState(cell=leaf_index(jnp.asarray(pos, jnp.float32), cfg.leaf),
-                       count=jnp.zeros((), jnp.int32))  # fmt: skip
+    return LingerState(
+        cell=leaf_index(jnp.asarray(pos, jnp.float32), cfg.leaf), count=jnp.zeros((), jnp.int32)
+    )
 
 
 def linger_update(state: LingerState, pos: jax.Array, cfg: LingerConfig) -> LingerState:

@@ -84,8 +84,11 @@ class OctreeConfig:
             leaf: leaf edge in metres.
             **overrides: other fields to replace.
         """
-        kw = dict(leaf=float(leaf), size=tuple(float(s) for s in info.size),
-                  look_radius=float(info.sensor_radius))  # fmt: skip
+        kw = dict(
+            leaf=float(leaf),
+            size=tuple(float(s) for s in info.size),
+            look_radius=float(info.sensor_radius),
+        )
         kw.update(overrides)
         return cls(**kw)
 

@@ -324,8 +324,13 @@ class Drone:
         slot = jnp.where(stopped, hits.object_slot[first], collision.NO_OBJECT)
         # The last free checked pose (the step's start when the first pose already touches).
         free = jnp.where(first > 0, fractions[jnp.maximum(first - 1, 0)], 0.0)
-        return _Sweep(stopped=stopped, p_stop=p0 + free * disp, boundary=boundary,
-                      obstacle=obstacle, slot=slot)  # fmt: skip
+        return _Sweep(
+            stopped=stopped,
+            p_stop=p0 + free * disp,
+            boundary=boundary,
+            obstacle=obstacle,
+            slot=slot,
+        )
 
     def _contact(
         self,

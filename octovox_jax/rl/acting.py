@@ -109,9 +109,7 @@ class GaussianPolicy:
         a = mean if noise is None else mean + jnp.exp(log_std) * noise
         return clip_action(a, self.action_clip)
 
-    def act(
-        self, params: Any, obs: Any, key: jax.Array, deterministic: bool = False
-    ) -> jax.Array:
+    def act(self, params: Any, obs: Any, key: jax.Array, deterministic: bool = False) -> jax.Array:
         """Env actions f32[N, A] in [-1, 1]: of a sample, or of the mean when ``deterministic``."""
         mean, log_std = self.distribution(params, obs)
         noise = None if deterministic else jax.random.normal(key, mean.shape, mean.dtype)
@@ -151,9 +149,7 @@ class SquashedGaussianPolicy:
             return jnp.tanh(mean)
         return squashed_sample(mean, log_std, noise, self.eps)[0]
 
-    def act(
-        self, params: Any, obs: Any, key: jax.Array, deterministic: bool = False
-    ) -> jax.Array:
+    def act(self, params: Any, obs: Any, key: jax.Array, deterministic: bool = False) -> jax.Array:
         """Env actions f32[N, A] in [-1, 1]: ``tanh`` of a sample, or of the mean."""
         if deterministic:
             mean, _ = self.actor.apply({"params": params}, obs)

@@ -92,8 +92,9 @@ def latest_intact_checkpoint(
             say = notice or (lambda m: print(m, file=sys.stderr))
             say(f"note: skipped {len(errors)} corrupt checkpoint(s) ({errors[0]}); using {path}")
         return path
-    raise CheckpointError(f"{errors[0]}; no older checkpoint under {checkpoint_dir(run_dir)} is "
-                          "intact either")  # fmt: skip
+    raise CheckpointError(
+        f"{errors[0]}; no older checkpoint under {checkpoint_dir(run_dir)} is intact either"
+    )
 
 
 def strict_json(x: Any) -> Any:

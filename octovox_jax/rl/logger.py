@@ -123,8 +123,11 @@ class MetricsLogger:
                 table = list(csv.reader(f))
             if table:
                 head, body = table[0], table[1:]
-                body = [r for r in body if len(r) == len(head) and r[0].isdigit()
-                        and int(r[0]) <= last_update]  # fmt: skip
+                body = [
+                    r
+                    for r in body
+                    if len(r) == len(head) and r[0].isdigit() and int(r[0]) <= last_update
+                ]
                 with open(csv_path.with_suffix(".csv.tmp"), "w", newline="") as f:
                     csv.writer(f).writerows([head, *body])
                 os.replace(csv_path.with_suffix(".csv.tmp"), csv_path)
@@ -160,8 +163,9 @@ class MetricsLogger:
         self._jsonl.write(json.dumps({"update": update, **clean}) + "\n")
         cols = sorted(set(columns or ()) | set(row))
         writer = self._csv_writer(cols)
-        writer.writerow([update, *("" if clean.get(c) is None else clean[c] for c in
-                                   self._columns)])  # fmt: skip
+        writer.writerow(
+            [update, *("" if clean.get(c) is None else clean[c] for c in self._columns)]
+        )
         if self._tb is not None:
             for k, v in row.items():
                 if k != "env_steps" and math.isfinite(v):

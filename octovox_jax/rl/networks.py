@@ -146,9 +146,12 @@ class Conv(nn.Module):
             y = _conv_as_matmul(x, kernel, self.stride)
         else:
             y = jax.lax.conv_general_dilated(
-                x, kernel, (self.stride, self.stride), "VALID",
+                x,
+                kernel,
+                (self.stride, self.stride),
+                "VALID",
                 dimension_numbers=("NHWC", "HWIO", "NHWC"),
-            )  # fmt: skip
+            )
         return y + bias
 
 

@@ -353,8 +353,16 @@ class PPOTrainer:
                 # The truncation bootstrap V(s_T) from the env's pre-reset observation.
                 final_value = ac.value(params, quantize_obs(end.final_obs, cfg.image_dtype))
             stored, action, log_prob, value = tr.extras
-            out = (stored, action, log_prob, value, nxt.reward, nxt.done, end.truncation,
-                   final_value)  # fmt: skip
+            out = (
+                stored,
+                action,
+                log_prob,
+                value,
+                nxt.reward,
+                nxt.done,
+                end.truncation,
+                final_value,
+            )
             return carry, (out, acting.step_stats(nxt))
 
         # ================================ ROLLOUT ================================
@@ -400,10 +408,15 @@ class PPOTrainer:
         last_values = ac.value(runner.params, last_obs)  # [B, S]
         final = ro.final_values  # None: V(s_{T-1}) stands in for V(s_T) (rl.gae)
         adv, ret = compute_gae(
-            ro.rewards * hp.extrinsic_strength, ro.values[..., 0], ro.dones, ro.truncations,
-            last_values[:, 0], hp.gamma, hp.gae_lambda,
+            ro.rewards * hp.extrinsic_strength,
+            ro.values[..., 0],
+            ro.dones,
+            ro.truncations,
+            last_values[:, 0],
+            hp.gamma,
+            hp.gae_lambda,
             truncation_values=None if final is None else final[..., 0],
-        )  # fmt: skip
+        )
         advantages, returns = [adv], [ret]
         if self.icm is not None:
             # No curiosity before the ICM has been trained once (ML-Agents' _has_updated_once),
@@ -415,10 +428,15 @@ class PPOTrainer:
             r_int = r_int * (1.0 - ro.dones) * trained
             # ignore_done: every episode end bootstraps the curiosity value like a truncation.
             adv_i, ret_i = compute_gae(
-                r_int, ro.values[..., 1], ro.dones, jnp.ones_like(ro.dones), last_values[:, 1],
-                hp.icm_gamma, hp.gae_lambda,
+                r_int,
+                ro.values[..., 1],
+                ro.dones,
+                jnp.ones_like(ro.dones),
+                last_values[:, 1],
+                hp.icm_gamma,
+                hp.gae_lambda,
                 truncation_values=None if final is None else final[..., 1],
-            )  # fmt: skip
+            )
             advantages.append(adv_i)
             returns.append(ret_i)
             metrics["icm/reward_mean"] = self._pmean(jnp.mean(r_int))
@@ -492,8 +510,9 @@ class PPOTrainer:
             aux["icm/inverse_loss"] = inv
         return (params, opt_state, icm_params, icm_opt_state), aux
 
-    def _learn(self, runner: RunnerState, data: Batch, key: jax.Array, lr, beta, clip_eps,
-               hp: PPOHParams):  # fmt: skip
+    def _learn(
+        self, runner: RunnerState, data: Batch, key: jax.Array, lr, beta, clip_eps, hp: PPOHParams
+    ):
         """``num_epochs`` shuffled passes of minibatch steps over the update buffer ``data``.
 
         Returns:

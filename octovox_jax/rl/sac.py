@@ -302,8 +302,14 @@ class SACTrainer:
         nt = (t + 1) % cfg.capacity
         obs = decode_obs({k: v[t, b] for k, v in buffer.obs.items()})
         next_obs = decode_obs({k: v[nt, b] for k, v in buffer.obs.items()})
-        return (obs, buffer.actions[t, b], buffer.rewards[t, b], buffer.dones[t, b],
-                buffer.truncations[t, b], next_obs)  # fmt: skip
+        return (
+            obs,
+            buffer.actions[t, b],
+            buffer.rewards[t, b],
+            buffer.dones[t, b],
+            buffer.truncations[t, b],
+            next_obs,
+        )
 
     def losses(self, trained, params, target_value, batch, key, hp):
         """ML-Agents' SAC losses of one minibatch, summed so that one gradient serves all three.
@@ -375,8 +381,9 @@ class SACTrainer:
         )
         actor, opt_policy = adam_update(g_actor, runner.opt_policy, p["actor"], lr, cfg.adam)
         critic, opt_critic = adam_update(g_critic, runner.opt_critic, critic, lr, cfg.adam)
-        log_alpha, opt_entropy = adam_update(g_alpha, runner.opt_entropy, runner.log_ent_coef,
-                                             lr, cfg.adam)  # fmt: skip
+        log_alpha, opt_entropy = adam_update(
+            g_alpha, runner.opt_entropy, runner.log_ent_coef, lr, cfg.adam
+        )
         target = jax.tree_util.tree_map(
             lambda t, s: (1.0 - hp.tau) * t + hp.tau * s, runner.target_value, critic["value"]
         )
@@ -386,23 +393,34 @@ class SACTrainer:
         stored = (runner.buffer.size - 1) * cfg.num_envs
         ready = stored >= max(cfg.batch_size, cfg.buffer_init_steps)
         new = ({"actor": actor, **critic}, target, log_alpha, opt_policy, opt_critic, opt_entropy)
-        old = (p, runner.target_value, runner.log_ent_coef, runner.opt_policy, runner.opt_critic,
-               runner.opt_entropy)  # fmt: skip
+        old = (
+            p,
+            runner.target_value,
+            runner.log_ent_coef,
+            runner.opt_policy,
+            runner.opt_critic,
+            runner.opt_entropy,
+        )
         new = jax.tree_util.tree_map(lambda n, o: jnp.where(ready, n, o), new, old)
         metrics["sac/learning"] = ready.astype(jnp.float32)
         params, target, log_alpha, opt_policy, opt_critic, opt_entropy = new
         return runner.replace(
-            params=params, target_value=target, log_ent_coef=log_alpha, opt_policy=opt_policy,
-            opt_critic=opt_critic, opt_entropy=opt_entropy,
-        ), metrics  # fmt: skip
+            params=params,
+            target_value=target,
+            log_ent_coef=log_alpha,
+            opt_policy=opt_policy,
+            opt_critic=opt_critic,
+            opt_entropy=opt_entropy,
+        ), metrics
 
     def update(self, runner: SACRunner, hp: SACHParams) -> tuple[SACRunner, Metrics]:
         """One cycle: T env steps into the buffer, then ``cfg.gradient_steps`` gradient steps."""
         cfg = self.cfg
         hp = hp.as_arrays()
         # alpha starts at init_entcoef: the first update sets it (a traced hyperparameter).
-        log_alpha = jnp.where(runner.update_step == 0, jnp.log(hp.init_entcoef),
-                              runner.log_ent_coef)  # fmt: skip
+        log_alpha = jnp.where(
+            runner.update_step == 0, jnp.log(hp.init_entcoef), runner.log_ent_coef
+        )
         runner = runner.replace(log_ent_coef=log_alpha)
         rng, k_collect, k_learn = jax.random.split(runner.rng, 3)
         env_state, buffer, metrics = self._collect(
@@ -417,9 +435,10 @@ class SACTrainer:
 
         # ============================ GRADIENT STEPS ============================
         runner, aux = jax.lax.scan(
-            lambda r, k: self._gradient_step(r, k, lr, hp), runner,
+            lambda r, k: self._gradient_step(r, k, lr, hp),
+            runner,
             jax.random.split(k_learn, cfg.gradient_steps),
-        )  # fmt: skip
+        )
         metrics.update({k: jnp.mean(v) for k, v in aux.items()})
         metrics["policy/learning_rate"] = lr
         metrics["env_steps"] = env_steps

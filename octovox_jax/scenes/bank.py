@@ -28,10 +28,27 @@ OBJECT0 = 3
 
 # The 20 Pascal VOC classes, in the usual order; class ids index this tuple.
 VOC_CLASSES = (
-    "aeroplane", "bicycle", "bird", "boat", "bottle", "bus", "car", "cat", "chair", "cow",
-    "diningtable", "dog", "horse", "motorbike", "person", "pottedplant", "sheep", "sofa", "train",
+    "aeroplane",
+    "bicycle",
+    "bird",
+    "boat",
+    "bottle",
+    "bus",
+    "car",
+    "cat",
+    "chair",
+    "cow",
+    "diningtable",
+    "dog",
+    "horse",
+    "motorbike",
+    "person",
+    "pottedplant",
+    "sheep",
+    "sofa",
+    "train",
     "tvmonitor",
-)  # fmt: skip
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,4 +120,3 @@ class SceneBank:
     def nbytes(self) -> int:
         """Total bytes of the bank's arrays."""
         return int(sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(self)))
-

@@ -173,8 +173,12 @@ def _is_num(x: Any) -> bool:
 def _pair(x: Any, where: str) -> tuple[float, float]:
     if _is_num(x):
         return (float(x), float(x))
-    if (not isinstance(x, list | tuple) or len(x) != 2 or not all(_is_num(v) for v in x)
-            or float(x[0]) > float(x[1])):  # fmt: skip
+    if (
+        not isinstance(x, list | tuple)
+        or len(x) != 2
+        or not all(_is_num(v) for v in x)
+        or float(x[0]) > float(x[1])
+    ):
         raise ValueError(f"{where}: expected [min, max] (numbers, min <= max), got {x!r}")
     return (float(x[0]), float(x[1]))
 
@@ -182,9 +186,13 @@ def _pair(x: Any, where: str) -> tuple[float, float]:
 def _region(x: Any, where: str) -> Region | None:
     if x is None:
         return None
-    if (not isinstance(x, list | tuple) or len(x) != 2
-            or any(not isinstance(c, list | tuple) or len(c) != 2 or not all(map(_is_num, c))
-                   for c in x)):  # fmt: skip
+    if (
+        not isinstance(x, list | tuple)
+        or len(x) != 2
+        or any(
+            not isinstance(c, list | tuple) or len(c) != 2 or not all(map(_is_num, c)) for c in x
+        )
+    ):
         raise ValueError(f"{where}: expected [[x0, y0], [x1, y1]] (numbers), got {x!r}")
     (x0, y0), (x1, y1) = x
     if not (x0 < x1 and y0 < y1):
@@ -209,8 +217,9 @@ def parse_descriptor(data: dict[str, Any], manifest: dict | None = None) -> Scen
     _check_keys(data, SceneDescriptor, top)
     for key in ("size", "pitch", "sensor_radius", "spawn"):
         if key not in data:
-            raise ValueError(f"{top}: missing required key {key!r} (required: size, pitch, "
-                             "sensor_radius, spawn)")  # fmt: skip
+            raise ValueError(
+                f"{top}: missing required key {key!r} (required: size, pitch, sensor_radius, spawn)"
+            )
     sp = data["spawn"]
     _check_keys(sp, SpawnRules, f"{top}: spawn")
     if "region" not in sp:
@@ -218,9 +227,12 @@ def parse_descriptor(data: dict[str, Any], manifest: dict | None = None) -> Scen
     spawn = SpawnRules(
         region=_region(sp["region"], f"{top}: spawn.region"),
         height=_pair(sp.get("height", (1.5, 3.0)), f"{top}: spawn.height"),
-        **{k: _num(sp[k], f"{top}: spawn.{k}", 0.0) for k in
-           ("clearance", "capsule_radius", "capsule_height") if k in sp},
-    )  # fmt: skip
+        **{
+            k: _num(sp[k], f"{top}: spawn.{k}", 0.0)
+            for k in ("clearance", "capsule_radius", "capsule_height")
+            if k in sp
+        },
+    )
     groups = []
     obstacles = data.get("obstacles", [])
     if not isinstance(obstacles, list):
@@ -263,7 +275,7 @@ def parse_descriptor(data: dict[str, Any], manifest: dict | None = None) -> Scen
         min_distance=_num(rs.get("min_distance", 5.0), f"{top}: respawn.min_distance", 0.0),
         destroy_after_s=_num(
             rs.get("destroy_after_s", 5.0), f"{top}: respawn.destroy_after_s", 0.0
-        ),  # fmt: skip
+        ),
     )
     size = data["size"]
     if not isinstance(size, list | tuple) or len(size) != 3:
@@ -359,10 +371,13 @@ def with_respawn(desc: SceneDescriptor, respawn: bool | int | None) -> SceneDesc
         return desc
     if isinstance(respawn, bool):
         if not respawn:
-            return dataclasses.replace(desc, respawn=RespawnRules(
-                min_distance=desc.respawn.min_distance,
-                destroy_after_s=desc.respawn.destroy_after_s,
-            ))  # fmt: skip
+            return dataclasses.replace(
+                desc,
+                respawn=RespawnRules(
+                    min_distance=desc.respawn.min_distance,
+                    destroy_after_s=desc.respawn.destroy_after_s,
+                ),
+            )
         if desc.respawn.reserve < 1:
             raise ValueError(
                 f"scene {desc.name} has no respawn.reserve; pass respawn=N (reserve slots)"
@@ -404,8 +419,10 @@ def register_scene_file(path: str | os.PathLike) -> str:
     key = str(path)
     file = Path(path).expanduser()
     if not file.is_file():
-        raise ValueError(f"scene file {key} not found (a scene is a name from `python -m "
-                         "octovox_jax.scenes list` or a path to a descriptor .json)")  # fmt: skip
+        raise ValueError(
+            f"scene file {key} not found (a scene is a name from `python -m "
+            "octovox_jax.scenes list` or a path to a descriptor .json)"
+        )
     _FILES[key] = file.resolve()
     try:
         load_scene(key)  # the descriptor's errors now, naming the file
@@ -446,8 +463,9 @@ def load_scene(name: str) -> SceneDescriptor:
     except UnicodeDecodeError as e:
         raise ValueError(f"{path}: not a text file ({e})") from e
     except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})"
-                         ) from e  # fmt: skip
+        raise ValueError(
+            f"{path}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})"
+        ) from e
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a JSON object, got {type(data).__name__}")
     stem = path.stem

@@ -264,8 +264,9 @@ def asset_voxel_set(asset_grid: np.ndarray, voxel_set: str) -> list[np.ndarray]:
     return out
 
 
-def bank_voxel_set(asset_grid: np.ndarray, obj_asset: np.ndarray, vox_valid: np.ndarray,
-                   voxel_set: str) -> np.ndarray:  # fmt: skip
+def bank_voxel_set(
+    asset_grid: np.ndarray, obj_asset: np.ndarray, vox_valid: np.ndarray, voxel_set: str
+) -> np.ndarray:
     """bool[L, K, V]: valid voxels of each layout's objects that belong to ``voxel_set``.
 
     Args:

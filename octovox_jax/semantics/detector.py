@@ -221,11 +221,21 @@ def _full_counts(obj, dist, lon, lat, num_slots: int, cfg: DetectorConfig):
     )
     has = (obj >= 0) & (obj < num_slots)
     vis = in_fov & has & (dist <= cfg.max_range)
-    pairs = list(zip(_neighbours(obj, -1, cfg.wrap_lon), _neighbours(dist, jnp.inf, cfg.wrap_lon),
-                     strict=True))  # fmt: skip
-    occ = _occluders(obj, dist, jnp.stack([o for (o, _), _ in pairs]),
-                     jnp.stack([d for _, (d, _) in pairs]), jnp.stack([ok for (_, ok), _ in pairs]),
-                     cfg)  # fmt: skip
+    pairs = list(
+        zip(
+            _neighbours(obj, -1, cfg.wrap_lon),
+            _neighbours(dist, jnp.inf, cfg.wrap_lon),
+            strict=True,
+        )
+    )
+    occ = _occluders(
+        obj,
+        dist,
+        jnp.stack([o for (o, _), _ in pairs]),
+        jnp.stack([d for _, (d, _) in pairs]),
+        jnp.stack([ok for (_, ok), _ in pairs]),
+        cfg,
+    )
     ids = jnp.where(has, obj, num_slots).reshape(-1)
 
     def per_slot(x):

@@ -196,12 +196,18 @@ def build_ray_accel(bank: SceneBank) -> RayAccel:
     _check_voxels(bank, centre)
     pack_index, pack_pos, pack_normal = _pack_voxels(bank, normal)
     return RayAccel(
-        static_dist=jnp.asarray(static_dist), asset_dist=jnp.asarray(asset_dist),
-        asset_lo=jnp.asarray(lo), asset_hi=jnp.asarray(hi), asset_centre=jnp.asarray(centre),
-        asset_normal=jnp.asarray(normal), pack_index=jnp.asarray(pack_index),
-        pack_pos=jnp.asarray(pack_pos), pack_normal=jnp.asarray(pack_normal),
-        open_lo=open_lo, open_hi=open_hi,
-    )  # fmt: skip
+        static_dist=jnp.asarray(static_dist),
+        asset_dist=jnp.asarray(asset_dist),
+        asset_lo=jnp.asarray(lo),
+        asset_hi=jnp.asarray(hi),
+        asset_centre=jnp.asarray(centre),
+        asset_normal=jnp.asarray(normal),
+        pack_index=jnp.asarray(pack_index),
+        pack_pos=jnp.asarray(pack_pos),
+        pack_normal=jnp.asarray(pack_normal),
+        open_lo=open_lo,
+        open_hi=open_hi,
+    )
 
 
 def _pack_voxels(bank: SceneBank, normal: np.ndarray):
@@ -252,10 +258,17 @@ def _check_voxels(bank: SceneBank, centre: np.ndarray) -> None:
     yaw = np.asarray(bank.obj_yaw)[..., None]
     local = centre[asset]  # [L, K, V, 3]
     c, s = np.cos(yaw), np.sin(yaw)
-    world = np.stack(
-        [c * local[..., 0] - s * local[..., 1], s * local[..., 0] + c * local[..., 1],
-         local[..., 2]], -1,
-    ) + np.asarray(bank.obj_pos)[:, :, None, :]  # fmt: skip
+    world = (
+        np.stack(
+            [
+                c * local[..., 0] - s * local[..., 1],
+                s * local[..., 0] + c * local[..., 1],
+                local[..., 2],
+            ],
+            -1,
+        )
+        + np.asarray(bank.obj_pos)[:, :, None, :]
+    )
     err = np.abs(world - np.asarray(bank.vox_pos))[valid].max()
     if err > 1e-3:
         raise ValueError(
@@ -506,9 +519,10 @@ def _static_march(bank: SceneBank, accel: RayAccel, layout, origin, rays: _Rays,
         face_code.append(jnp.where(d[a] >= 0, high, low))
     f = _face_times(o, d, inv, lo, hi)
     face = jnp.where(
-        f[0] <= jnp.minimum(f[1], f[2]), face_code[0], jnp.where(f[1] <= f[2], face_code[1],
-                                                                 face_code[2]),
-    )  # fmt: skip
+        f[0] <= jnp.minimum(f[1], f[2]),
+        face_code[0],
+        jnp.where(f[1] <= f[2], face_code[1], face_code[2]),
+    )
     exits = done & ~hit & (jnp.minimum(jnp.minimum(f[0], f[1]), f[2]) <= t_max)
     code = jnp.where(hit, hit_code, jnp.where(exits, face, EMPTY)).astype(jnp.int32)
     # A ray out through an open face (the sky) can never hit anything: it reads as out of range.
@@ -534,8 +548,9 @@ def _slab(origin, d, lo, hi, t_max):
     return t_in, t_out
 
 
-def _object_march(bank: SceneBank, accel: RayAccel, layout, origin, rays: _Rays, t_limit, active,
-                  cfg: RayConfig):  # fmt: skip
+def _object_march(
+    bank: SceneBank, accel: RayAccel, layout, origin, rays: _Rays, t_limit, active, cfg: RayConfig
+):
     """Nearest object-voxel hit per ray before t_limit.
 
     Returns:
@@ -634,8 +649,10 @@ def _object_march(bank: SceneBank, accel: RayAccel, layout, origin, rays: _Rays,
     t_exit = _box_exit(o_m, d_m, [_inv(x) for x in d_m], lo_m, hi_m, t_stop)
     open_m = valid & ~hit_m & ~_reached(t_m, t_exit)
 
-    cell = [jnp.clip(jnp.floor(o_m[a] + (t_m + cfg.eps) * d_m[a]).astype(jnp.int32), 0, g - 1)
-            for a in range(3)]  # fmt: skip
+    cell = [
+        jnp.clip(jnp.floor(o_m[a] + (t_m + cfg.eps) * d_m[a]).astype(jnp.int32), 0, g - 1)
+        for a in range(3)
+    ]
     t_m = jnp.where(hit_m, _cell_entry(o_m, d_m, [_inv(x) for x in d_m], cell, t_m), t_m)
     vox_m = bank.asset_grid.reshape(-1)[base + (cell[0] * g + cell[1]) * g + cell[2]]
 
@@ -705,11 +722,20 @@ def cast_rays(
     # Nothing found, and an object pair left open: no distance is known to be free.
     dist = jnp.where(o_open & (code == EMPTY), 0.0, dist)
     dist, code, obj, vox, resolved = materialize(
-        (dist, code.astype(jnp.int32), jnp.where(obj_hit, o_obj, -1),
-         jnp.where(obj_hit, o_vox, -1), resolved)
-    )  # fmt: skip
+        (
+            dist,
+            code.astype(jnp.int32),
+            jnp.where(obj_hit, o_obj, -1),
+            jnp.where(obj_hit, o_vox, -1),
+            resolved,
+        )
+    )
     world = jnp.stack(rays.world(), -1)
     return RayHit(
-        dist=dist, code=code, obj=obj, vox=vox, point=origin[None, :] + dist[:, None] * world,
+        dist=dist,
+        code=code,
+        obj=obj,
+        vox=vox,
+        point=origin[None, :] + dist[:, None] * world,
         resolved=resolved,
-    )  # fmt: skip
+    )

@@ -132,10 +132,12 @@ def make_synthetic_bank(
             a = k % len(asset_grid)
             for _ in range(100):
                 pos = np.array(
-                    [rng.uniform(4 * pitch, size[0] - 4 * pitch),
-                     rng.uniform(4 * pitch, size[1] - 4 * pitch),
-                     rng.uniform(0.0, 1.0) * pitch],
-                )  # fmt: skip
+                    [
+                        rng.uniform(4 * pitch, size[0] - 4 * pitch),
+                        rng.uniform(4 * pitch, size[1] - 4 * pitch),
+                        rng.uniform(0.0, 1.0) * pitch,
+                    ],
+                )
                 if all(np.linalg.norm(pos[:2] - q) > 5.0 for q in footprints):
                     break
             footprints.append(pos[:2])
@@ -188,10 +190,20 @@ def make_synthetic_bank(
         seed=seed,
     )
     return SceneBank(
-        occ=occ, obj_class=obj_class, obj_asset=obj_asset, obj_pos=obj_pos, obj_yaw=obj_yaw,
-        vox_pos=vox_pos, vox_valid=vox_valid, spawn_pos=spawn_pos, spawn_yaw=spawn_yaw,
-        asset_grid=asset_grid, asset_origin=asset_origin, asset_pitch=asset_pitch, info=info,
-    )  # fmt: skip
+        occ=occ,
+        obj_class=obj_class,
+        obj_asset=obj_asset,
+        obj_pos=obj_pos,
+        obj_yaw=obj_yaw,
+        vox_pos=vox_pos,
+        vox_valid=vox_valid,
+        spawn_pos=spawn_pos,
+        spawn_yaw=spawn_yaw,
+        asset_grid=asset_grid,
+        asset_origin=asset_origin,
+        asset_pitch=asset_pitch,
+        info=info,
+    )
 
 
 def _fill(shell: np.ndarray) -> np.ndarray:

@@ -99,11 +99,18 @@ class VisibilityConfig:
         s = scanner or ScannerConfig()
         d = drone or DroneConfig()
         base = dict(
-            min_height=d.half_height, radius=d.radius, half_segment=d.half_segment,
-            variant=s.variant, diameter=s.diameter, ahead=s.ahead, big_range=s.big_range,
-            big_half_lat=s.big_half_lat, los_tolerance=s.los_tolerance,
-            coarse_iters=s.ray.coarse_iters, fine_iters=s.ray.fine_iters,
-        )  # fmt: skip
+            min_height=d.half_height,
+            radius=d.radius,
+            half_segment=d.half_segment,
+            variant=s.variant,
+            diameter=s.diameter,
+            ahead=s.ahead,
+            big_range=s.big_range,
+            big_half_lat=s.big_half_lat,
+            los_tolerance=s.los_tolerance,
+            coarse_iters=s.ray.coarse_iters,
+            fine_iters=s.ray.fine_iters,
+        )
         base.update(kw)
         return cls(**base)
 
@@ -174,8 +181,9 @@ def collision_free(poses: np.ndarray, runs: np.ndarray, cfg: VisibilityConfig) -
     return free
 
 
-def pose_lattice(grid: np.ndarray, origin: np.ndarray, pitch: float,
-                 cfg: VisibilityConfig) -> np.ndarray:  # fmt: skip
+def pose_lattice(
+    grid: np.ndarray, origin: np.ndarray, pitch: float, cfg: VisibilityConfig
+) -> np.ndarray:
     """Reachable drone poses around an asset (local frame): float[P, 3].
 
     The lattice spans the voxels' box widened by the scanner's reach, from ``min_height`` up;
@@ -198,8 +206,9 @@ def pose_lattice(grid: np.ndarray, origin: np.ndarray, pitch: float,
     pts = pts.reshape(-1, 3)
     free = collision_free(pts, _runs(grid, origin, pitch, cfg.world_pitch), cfg).reshape(shape)
     labels, _ = ndimage.label(free)
-    border = np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
-                             labels[:, :, -1].ravel()])  # fmt: skip
+    border = np.concatenate(
+        [labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(), labels[:, :, -1].ravel()]
+    )
     outer = np.isin(labels, border[border > 0])
     return pts[outer.reshape(-1)]
 
@@ -230,19 +239,32 @@ def _probe_bank(grids: np.ndarray, origins: np.ndarray, pitches: np.ndarray, cfg
         cen = _centres(grids[a], origins[a], float(pitches[a]))
         vox[a, 0, : len(cen)] = cen + offset
         valid[a, 0, : len(cen)] = True
-    info = SceneInfo(name="visibility-probe", size=(nxy * cell, nxy * cell, nz * cell), pitch=cell,
-                     grid_shape=(nxy, nxy, nz), num_layouts=n_a, max_objects=1,
-                     max_voxels=n_vox, asset_grid_size=g, sensor_radius=1.0)  # fmt: skip
+    info = SceneInfo(
+        name="visibility-probe",
+        size=(nxy * cell, nxy * cell, nz * cell),
+        pitch=cell,
+        grid_shape=(nxy, nxy, nz),
+        num_layouts=n_a,
+        max_objects=1,
+        max_voxels=n_vox,
+        asset_grid_size=g,
+        sensor_radius=1.0,
+    )
     bank = SceneBank(
-        occ=np.zeros((n_a, nxy, nxy, nz), np.uint8), obj_class=np.zeros((n_a, 1), np.int32),
+        occ=np.zeros((n_a, nxy, nxy, nz), np.uint8),
+        obj_class=np.zeros((n_a, 1), np.int32),
         obj_asset=np.arange(n_a, dtype=np.int32)[:, None],
         obj_pos=np.tile(offset.astype(np.float32), (n_a, 1, 1)),
-        obj_yaw=np.zeros((n_a, 1), np.float32), vox_pos=vox, vox_valid=valid,
+        obj_yaw=np.zeros((n_a, 1), np.float32),
+        vox_pos=vox,
+        vox_valid=valid,
         spawn_pos=np.tile(offset.astype(np.float32) + [0, 0, 10], (n_a, 1)),
-        spawn_yaw=np.zeros(n_a, np.float32), asset_grid=grids.astype(np.int32),
-        asset_origin=origins.astype(np.float32), asset_pitch=pitches.astype(np.float32),
+        spawn_yaw=np.zeros(n_a, np.float32),
+        asset_grid=grids.astype(np.int32),
+        asset_origin=origins.astype(np.float32),
+        asset_pitch=pitches.astype(np.float32),
         info=info,
-    )  # fmt: skip
+    )
     bank = jax.tree_util.tree_map(jnp.asarray, bank)
     return bank, build_ray_accel(bank), offset
 
@@ -257,16 +279,18 @@ def _kernel(coarse_iters: int, fine_iters: int, tolerance: float):
     """
 
     # One ray per call: the budgets cover it; the empty world's static march ends in one step.
-    ray_cfg = RayConfig(coarse_iters=coarse_iters, tail_iters=0, tail_budget=1, pair_budget=1,
-                        fine_iters=fine_iters)  # fmt: skip
+    ray_cfg = RayConfig(
+        coarse_iters=coarse_iters, tail_iters=0, tail_budget=1, pair_budget=1, fine_iters=fine_iters
+    )
 
     def one(bank, accel, layout, origin, target):
         ray = (target - origin)[None]
         dist = jnp.maximum(jnp.sqrt(ray[:, 0] ** 2 + ray[:, 1] ** 2 + ray[:, 2] ** 2), 1e-6)
         pitch = bank.asset_pitch[bank.obj_asset[layout, 0]]
         active = jnp.ones(1, bool)
-        hit = cast_rays(bank, accel, layout, origin, ray / dist[:, None], dist + pitch, active,
-                        ray_cfg)  # fmt: skip
+        hit = cast_rays(
+            bank, accel, layout, origin, ray / dist[:, None], dist + pitch, active, ray_cfg
+        )
         miss = hit.point - target[None]
         near = miss[:, 0] ** 2 + miss[:, 1] ** 2 + miss[:, 2] ** 2 <= (tolerance * pitch) ** 2
         return (hit.obj == 0)[0] & near[0], hit.resolved[0]
@@ -287,8 +311,9 @@ class Prober:
         self.origins = np.asarray(origins, np.float64)
         self.pitches = np.asarray(pitches, np.float64)
         self.cfg = cfg
-        self.bank, self.accel, self.offset = _probe_bank(self.grids, self.origins, self.pitches,
-                                                         cfg)  # fmt: skip
+        self.bank, self.accel, self.offset = _probe_bank(
+            self.grids, self.origins, self.pitches, cfg
+        )
         self.fn = _kernel(cfg.coarse_iters, cfg.fine_iters, cfg.los_tolerance)
         self.rays = 0
 
@@ -308,8 +333,9 @@ class Prober:
                 o = np.concatenate([o, np.repeat(o[-1:], _BATCH - m, 0)])
                 t = np.concatenate([t, np.repeat(t[-1:], _BATCH - m, 0)])
             lay = jnp.full(_BATCH, a, jnp.int32)
-            sv, rv = self.fn(self.bank, self.accel, lay, jnp.asarray(o, jnp.float32),
-                             jnp.asarray(t, jnp.float32))  # fmt: skip
+            sv, rv = self.fn(
+                self.bank, self.accel, lay, jnp.asarray(o, jnp.float32), jnp.asarray(t, jnp.float32)
+            )
             out_s[s : s + m] = np.asarray(sv)[:m]
             out_r[s : s + m] = np.asarray(rv)[:m]
             self.rays += _BATCH
@@ -350,8 +376,13 @@ def _key(grid: np.ndarray, origin: np.ndarray, pitch: float, cfg: VisibilityConf
     return hashlib.sha256(data).hexdigest()
 
 
-def asset_scannable(grids: np.ndarray, origins: np.ndarray, pitches: np.ndarray,
-                    cfg: VisibilityConfig, use_cache: bool = True) -> list[np.ndarray]:  # fmt: skip
+def asset_scannable(
+    grids: np.ndarray,
+    origins: np.ndarray,
+    pitches: np.ndarray,
+    cfg: VisibilityConfig,
+    use_cache: bool = True,
+) -> list[np.ndarray]:
     """Per asset, bool[N_a]: voxels some reachable pose sees (the rule), via the disk cache.
 
     Args:
@@ -396,10 +427,19 @@ def asset_scannable(grids: np.ndarray, origins: np.ndarray, pitches: np.ndarray,
 _MEMORY: dict[str, np.ndarray] = {}
 
 
-def bank_scannable(asset_grid: np.ndarray, asset_origin: np.ndarray, asset_pitch: np.ndarray,
-                   obj_asset: np.ndarray, vox_valid: np.ndarray, min_height: float = 0.75,
-                   scanner=None, drone=None, world_pitch: float = 1.0,
-                   spacing: float = 0.25, use_cache: bool = True) -> np.ndarray:  # fmt: skip
+def bank_scannable(
+    asset_grid: np.ndarray,
+    asset_origin: np.ndarray,
+    asset_pitch: np.ndarray,
+    obj_asset: np.ndarray,
+    vox_valid: np.ndarray,
+    min_height: float = 0.75,
+    scanner=None,
+    drone=None,
+    world_pitch: float = 1.0,
+    spacing: float = 0.25,
+    use_cache: bool = True,
+) -> np.ndarray:
     """bool[L, K, V]: valid voxels of each layout's objects that some reachable pose sees.
 
     Args:
@@ -413,10 +453,20 @@ def bank_scannable(asset_grid: np.ndarray, asset_origin: np.ndarray, asset_pitch
         spacing: pose lattice step in metres.
         use_cache: read / write the per-asset disk cache.
     """
-    cfg = VisibilityConfig.make(scanner, drone, min_height=float(min_height),
-                                world_pitch=float(world_pitch), spacing=float(spacing))  # fmt: skip
-    per = asset_scannable(np.asarray(asset_grid), np.asarray(asset_origin, np.float64),
-                          np.asarray(asset_pitch, np.float64), cfg, use_cache)  # fmt: skip
+    cfg = VisibilityConfig.make(
+        scanner,
+        drone,
+        min_height=float(min_height),
+        world_pitch=float(world_pitch),
+        spacing=float(spacing),
+    )
+    per = asset_scannable(
+        np.asarray(asset_grid),
+        np.asarray(asset_origin, np.float64),
+        np.asarray(asset_pitch, np.float64),
+        cfg,
+        use_cache,
+    )
     v = vox_valid.shape[-1]
     table = np.zeros((len(per), v), bool)
     for a, s in enumerate(per):

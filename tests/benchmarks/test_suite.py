@@ -47,8 +47,14 @@ class CounterEnv(Env):
     def reset(self, rng):
         n = rng.shape[0]
         zeros = jnp.zeros((n,), jnp.float32)
-        return State(pipeline_state=jnp.zeros((n,), jnp.int32), obs={"state": zeros[:, None]},
-                     reward=zeros, done=zeros, metrics={}, info={})  # fmt: skip
+        return State(
+            pipeline_state=jnp.zeros((n,), jnp.int32),
+            obs={"state": zeros[:, None]},
+            reward=zeros,
+            done=zeros,
+            metrics={},
+            info={},
+        )
 
     def step(self, state, action):
         count = state.pipeline_state + 1
@@ -72,15 +78,21 @@ class DictPointEnv(Env):
 
     def reset(self, rng):
         pos = jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0)
-        return State(pipeline_state=pos, obs=self._obs(pos, 0.0), reward=jnp.zeros(()),
-                     done=jnp.zeros(()), metrics={"dist": jnp.linalg.norm(pos)},
-                     info={})  # fmt: skip
+        return State(
+            pipeline_state=pos,
+            obs=self._obs(pos, 0.0),
+            reward=jnp.zeros(()),
+            done=jnp.zeros(()),
+            metrics={"dist": jnp.linalg.norm(pos)},
+            info={},
+        )
 
     def step(self, state, action):
         pos = jnp.clip(state.pipeline_state + 0.1 * action, -1.0, 1.0)
         dist = jnp.linalg.norm(pos)
-        return state.replace(pipeline_state=pos, obs=self._obs(pos, dist), reward=-dist,
-                             metrics={"dist": dist})  # fmt: skip
+        return state.replace(
+            pipeline_state=pos, obs=self._obs(pos, dist), reward=-dist, metrics={"dist": dist}
+        )
 
     @staticmethod
     def _obs(pos, dist):
@@ -88,8 +100,9 @@ class DictPointEnv(Env):
 
 
 def test_measurement_summary_hand_computed():
-    m = timing.Measurement(units=100, wall_s=[1.0, 2.0, 4.0, 0.5, 1.0],
-                           cpu_s=[2.0, 2.0, 4.0, 1.0, 3.0], compile_s=3.25)  # fmt: skip
+    m = timing.Measurement(
+        units=100, wall_s=[1.0, 2.0, 4.0, 0.5, 1.0], cpu_s=[2.0, 2.0, 4.0, 1.0, 3.0], compile_s=3.25
+    )
     s = m.summary()
     # Sorted walls 0.5 1 1 2 4: median 1, quartiles 1 and 2 (linear interpolation).
     assert s["wall_s_median"] == 1.0
@@ -136,8 +149,9 @@ def test_machine_description_and_memory():
 def test_rollout_program_steps_exactly_and_compiles_once():
     env = CounterEnv()
     state = env.reset(jax.random.split(jax.random.PRNGKey(0), 5))
-    compiled, _ = timing.compile_program(workloads._rollout_program(env), state,
-                                         jax.random.PRNGKey(1), jnp.int32(1))  # fmt: skip
+    compiled, _ = timing.compile_program(
+        workloads._rollout_program(env), state, jax.random.PRNGKey(1), jnp.int32(1)
+    )
     for steps in (1, 7, 3):  # the trip count is an argument of one compiled program
         before = np.asarray(state.pipeline_state)
         state, _ = compiled(state, jax.random.PRNGKey(steps), jnp.int32(steps))
@@ -152,8 +166,9 @@ def test_env_steps_row_counts_the_work():
     assert row["num_envs"] == 32 and 1 <= row["steps_per_call"] <= 16
     assert row["units_per_call"] == 32 * row["steps_per_call"]
     assert row["calls"] == 3 and row["rate_min"] <= row["rate_median"] <= row["rate_max"]
-    assert row["rate_median"] == pytest.approx(row["units_per_call"] / row["wall_s_median"],
-                                               rel=1e-3)  # fmt: skip
+    assert row["rate_median"] == pytest.approx(
+        row["units_per_call"] / row["wall_s_median"], rel=1e-3
+    )
     assert row["compile_s"] > 0 and "rss_peak_mib" in row["memory"]
 
 
@@ -172,8 +187,9 @@ def test_chunked_reset_equals_one_batched_reset():
         sizes.clear()
         parts = workloads.batched_reset(counted, keys, chunk)
         assert sizes == [chunk] * (12 // chunk)
-        for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(parts),
-                        strict=True):  # fmt: skip
+        for a, b in zip(
+            jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(parts), strict=True
+        ):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     for chunk in (12, 5, 16):  # the whole batch, no divisor, more than the batch: one call
         sizes.clear()
@@ -185,8 +201,17 @@ def test_chunked_reset_equals_one_batched_reset():
 def training_rows():
     budget = workloads.Budget(repeats=2)
     ours = workloads.ppo_ours(PointMassEnv(), 8, False, budget, rollout=8, minibatch=32)
-    brax = workloads.ppo_brax(DictPointEnv(), 8, episode_length=20, budget=budget, rollout=8,
-                              minibatch=32, epochs=1, hidden=16, layers=2)  # fmt: skip
+    brax = workloads.ppo_brax(
+        DictPointEnv(),
+        8,
+        episode_length=20,
+        budget=budget,
+        rollout=8,
+        minibatch=32,
+        epochs=1,
+        hidden=16,
+        layers=2,
+    )
     return ours, brax
 
 
@@ -196,8 +221,12 @@ def test_ppo_rows(training_rows):
         assert row["num_envs"] == 8 and row["units_per_call"] == 64  # T x B samples per update
         assert row["calls"] == 2 and row["rate_median"] > 0
     assert ours["settings"]["minibatch_size"] == 32 and ours["compile_s"] > 0
-    assert brax["settings"] == {"rollout_length": 8, "minibatch_size": 32, "num_epochs": 1,
-                                "hidden_layers": [16, 16]}  # fmt: skip
+    assert brax["settings"] == {
+        "rollout_length": 8,
+        "minibatch_size": 32,
+        "num_epochs": 1,
+        "hidden_layers": [16, 16],
+    }
     # Brax's own training/sps gives the epoch times; the two warm-up epochs carry the compile.
     assert len(brax["warmup_epochs_s"]) == 2
     assert brax["rate_median"] == pytest.approx(64 / brax["wall_s_median"], rel=1e-3)
@@ -216,23 +245,48 @@ def test_brax_rejects_image_observations():
 
 def _fake_result(ours: dict, brax: dict) -> dict:
     def env_row(agent, n, rate):
-        return {"agent": agent, "num_envs": n, "rate_median": rate, "rate_min": rate / 2,
-                "rate_max": rate * 1.5, "compile_s": 1.0, "rate_per_cpu_s": rate,
-                "spread_pct": 5.0, "state_mib": 1.0, "memory": {"rss_peak_mib": 10.0}}  # fmt: skip
+        return {
+            "agent": agent,
+            "num_envs": n,
+            "rate_median": rate,
+            "rate_min": rate / 2,
+            "rate_max": rate * 1.5,
+            "compile_s": 1.0,
+            "rate_per_cpu_s": rate,
+            "spread_pct": 5.0,
+            "state_mib": 1.0,
+            "memory": {"rss_peak_mib": 10.0},
+        }
 
     res = {
-        "suite": SCHEMA, "mode": "quick", "host_kind": "cpu-test",
+        "suite": SCHEMA,
+        "mode": "quick",
+        "host_kind": "cpu-test",
         "machine": {**machine.describe_machine(), "date": "2030-01-02T03:04:05+00:00"},
         "plan": {"scene": "toy", "num_layouts": 4, "repeats": 3, "train_repeats": 2},
         "unity_baseline": {"steps_per_s": runner.UNITY_STEPS_PER_S},
-        "env": [env_row("a", 8, 1000.0), env_row("a", 16, 1500.0), env_row("b", 8, 400.0),
-                {"agent": "b", "num_envs": 16, "error": "MemoryError: too big"}],
+        "env": [
+            env_row("a", 8, 1000.0),
+            env_row("a", 16, 1500.0),
+            env_row("b", 8, 400.0),
+            {"agent": "b", "num_envs": 16, "error": "MemoryError: too big"},
+        ],
         "ceiling": [env_row("", 8, 4000.0), env_row("", 16, 3000.0)],
-        "subsystems": [{"agent": "a", "subsystem": "physics", "includes": "x", "num_envs": 8,
-                        "rate_median": 4000.0, "rate_min": 3000.0, "rate_max": 5000.0,
-                        "compile_s": 2.0}],
-        "ppo": [{**ours, "agent": "a"}], "brax": [{**brax, "agent": "a"}],
-    }  # fmt: skip
+        "subsystems": [
+            {
+                "agent": "a",
+                "subsystem": "physics",
+                "includes": "x",
+                "num_envs": 8,
+                "rate_median": 4000.0,
+                "rate_min": 3000.0,
+                "rate_max": 5000.0,
+                "compile_s": 2.0,
+            }
+        ],
+        "ppo": [{**ours, "agent": "a"}],
+        "brax": [{**brax, "agent": "a"}],
+    }
     for r in res["ceiling"]:
         r.pop("agent")
     res["derived"] = runner.derived(res)
@@ -246,8 +300,9 @@ def test_derived_ratios_and_render(training_rows, tmp_path):
     assert d["env_vs_ceiling"]["a"] == {"8": 0.25, "16": 0.5}
     assert d["env_vs_ceiling"]["b"] == {"8": 0.1}
     assert d["best"]["a"] == {"num_envs": 16, "rate_median": 1500.0}
-    assert d["ours_vs_brax"]["a"] == pytest.approx(ours["rate_median"] / brax["rate_median"],
-                                                   abs=1e-3)  # fmt: skip
+    assert d["ours_vs_brax"]["a"] == pytest.approx(
+        ours["rate_median"] / brax["rate_median"], abs=1e-3
+    )
     assert d["vs_unity"]["ours:a"] == pytest.approx(ours["rate_median"] / 86.8, rel=1e-2)
 
     results = tmp_path / "results"
@@ -280,17 +335,24 @@ def test_time_limit_skips_and_resume_measures_only_the_rest(tmp_path):
     assert calls == [] and first.missing() == [("env", {"agent": "a", "num_envs": 16})]
     first.save()
 
-    again = runner.Suite(runner.Plan(mode="quick", num_envs=(8, 16)), out=out,
-                         log=lambda s: None, resume=True)  # fmt: skip
+    again = runner.Suite(
+        runner.Plan(mode="quick", num_envs=(8, 16)), out=out, log=lambda s: None, resume=True
+    )
     assert [r["num_envs"] for r in again.result["env"]] == [8] and not again.missing()
     measured = []
     for n in (8, 16):
-        again._measure("env", {"agent": "a", "num_envs": n},
-                       lambda n=n: measured.append(n) or {"rate_median": 2.0})  # fmt: skip
+        again._measure(
+            "env",
+            {"agent": "a", "num_envs": n},
+            lambda n=n: measured.append(n) or {"rate_median": 2.0},
+        )
     assert measured == [16] and len(again.result["runs"]) == 2
-    assert json.loads(out.read_text())["env"][1] == {"agent": "a", "num_envs": 16,
-                                                     "rate_median": 2.0,
-                                                     "section_s": 0.0}  # fmt: skip
+    assert json.loads(out.read_text())["env"][1] == {
+        "agent": "a",
+        "num_envs": 16,
+        "rate_median": 2.0,
+        "section_s": 0.0,
+    }
     with pytest.raises(ValueError, match="another plan"):
         runner.Suite(runner.Plan(mode="quick", num_envs=(8,)), out=out, resume=True)
 
@@ -303,9 +365,23 @@ def test_cli_plans():
     assert full.num_envs == (64, 1024, 8192) and full.agents == runner.AGENTS
     gpu = run_cli.plan_from_args(parser.parse_args([]), "gpu")
     assert max(gpu.num_envs) == 32768
-    custom = run_cli.plan_from_args(parser.parse_args(
-        ["--num-envs", "8", "16", "--sections", "brax", "env", "--env-override", "max_steps=50",
-         "--scene", "island-small"]), "cpu")  # fmt: skip
+    custom = run_cli.plan_from_args(
+        parser.parse_args(
+            [
+                "--num-envs",
+                "8",
+                "16",
+                "--sections",
+                "brax",
+                "env",
+                "--env-override",
+                "max_steps=50",
+                "--scene",
+                "island-small",
+            ]
+        ),
+        "cpu",
+    )
     assert custom.num_envs == (8, 16) and custom.sections == ("env", "brax")
     assert custom.env_overrides == (("max_steps", 50),) and custom.scene == "island-small"
     with pytest.raises(SystemExit):

@@ -94,60 +94,173 @@ def test_proposed_method_explorer_entropy_8():
     assert (c.grid_variant, c.scanner_variant) == ("panoramic", "sphere")
     assert c.obs_parts() == ("own", "octree", "linger", "pigeon", "entropy")
     assert c.reward_terms() == (
-        "voxel", "octree", "collision", "linger", "time", "forward", "icm",
-    )  # fmt: skip
+        "voxel",
+        "octree",
+        "collision",
+        "linger",
+        "time",
+        "forward",
+        "icm",
+    )
 
 
 # Representative agents: (name, {field: expected}) from thesis Tables A.2/A.3 and docs/agents.md.
 REPRESENTATIVE = [
     ("random-agent", dict(policy="random", grid_obs=False, r_vox=False, r_oct=False, icm=False)),
-    ("octree-4", dict(octree_obs=True, linger_obs=True, r_oct=True, r_vox=False, grid_obs=True,
-                      voxel_vision=False, pigeon_obs=False, r_min_speed=True, leaf_size=4)),
-    ("octree-16-constrained-pigeon-pathak", dict(constrained=True, pigeon_obs=True, icm=True,
-                                                 leaf_size=16, r_oct=True)),
-    ("blind-octree-explorer-nospeed", dict(grid_obs=False, octree_obs=False, linger_obs=False,
-                                           pigeon_obs=False, r_oct=True, r_min_speed=False)),
-    ("pathak-16-constr-nospeed-nolinger", dict(icm=True, r_oct=True, octree_obs=False,
-                                               constrained=True, r_min_speed=False,
-                                               r_linger=False, leaf_size=16, grid_obs=True)),
-    ("voxel", dict(voxel_vision=True, r_vox=True, vox_normalized=True, speed_off_in_fov=True,
-                   r_oct=False, octree_obs=False)),
-    ("voxel++025", dict(vox_strength=0.25, vox_normalized=False, voxel_vision=True,
-                        r_min_speed=True, r_linger=True)),
-    ("voxel++100-nospeed-nolinger-oracle-8", dict(vox_strength=1.0, r_min_speed=False,
-                                                  r_linger=False, oracle_obs=True,
-                                                  r_shortest_path=False, leaf_size=8)),
+    (
+        "octree-4",
+        dict(
+            octree_obs=True,
+            linger_obs=True,
+            r_oct=True,
+            r_vox=False,
+            grid_obs=True,
+            voxel_vision=False,
+            pigeon_obs=False,
+            r_min_speed=True,
+            leaf_size=4,
+        ),
+    ),
+    (
+        "octree-16-constrained-pigeon-pathak",
+        dict(constrained=True, pigeon_obs=True, icm=True, leaf_size=16, r_oct=True),
+    ),
+    (
+        "blind-octree-explorer-nospeed",
+        dict(
+            grid_obs=False,
+            octree_obs=False,
+            linger_obs=False,
+            pigeon_obs=False,
+            r_oct=True,
+            r_min_speed=False,
+        ),
+    ),
+    (
+        "pathak-16-constr-nospeed-nolinger",
+        dict(
+            icm=True,
+            r_oct=True,
+            octree_obs=False,
+            constrained=True,
+            r_min_speed=False,
+            r_linger=False,
+            leaf_size=16,
+            grid_obs=True,
+        ),
+    ),
+    (
+        "voxel",
+        dict(
+            voxel_vision=True,
+            r_vox=True,
+            vox_normalized=True,
+            speed_off_in_fov=True,
+            r_oct=False,
+            octree_obs=False,
+        ),
+    ),
+    (
+        "voxel++025",
+        dict(
+            vox_strength=0.25,
+            vox_normalized=False,
+            voxel_vision=True,
+            r_min_speed=True,
+            r_linger=True,
+        ),
+    ),
+    (
+        "voxel++100-nospeed-nolinger-oracle-8",
+        dict(
+            vox_strength=1.0,
+            r_min_speed=False,
+            r_linger=False,
+            oracle_obs=True,
+            r_shortest_path=False,
+            leaf_size=8,
+        ),
+    ),
     ("blind-agent-voxel", dict(grid_obs=False, voxel_vision=False, r_vox=True, r_min_speed=True)),
-    ("shortest-path", dict(oracle_obs=True, r_shortest_path=True, voxel_vision=False, r_vox=True,
-                           speed_off_in_fov=True)),
-    ("shortest-path+vision-nospeed", dict(oracle_obs=True, r_shortest_path=True,
-                                          voxel_vision=True, r_min_speed=False)),
-    ("object-detector", dict(detector_obs=True, r_detection=True, detection_normalized=True,
-                             r_min_speed=True, voxel_vision=False, r_vox=True)),
-    ("object-detector-pure-vision", dict(detector_obs=True, r_detection=True, r_min_speed=False,
-                                         voxel_vision=True)),
-    ("semantic-curiosity", dict(curiosity_obs=True, r_curiosity=True, entropy_obs=False,
-                                voxel_vision=False, r_vox=True)),
-    ("semantic-entropy", dict(entropy_obs=True, train_entropy=True, curiosity_obs=False,
-                              r_curiosity=False, r_vox=True, voxel_vision=False)),
-    ("voxel-entropy++050", dict(entropy_obs=True, train_entropy=True, voxel_vision=True,
-                                vox_strength=0.5, octree_obs=False)),
+    (
+        "shortest-path",
+        dict(
+            oracle_obs=True,
+            r_shortest_path=True,
+            voxel_vision=False,
+            r_vox=True,
+            speed_off_in_fov=True,
+        ),
+    ),
+    (
+        "shortest-path+vision-nospeed",
+        dict(oracle_obs=True, r_shortest_path=True, voxel_vision=True, r_min_speed=False),
+    ),
+    (
+        "object-detector",
+        dict(
+            detector_obs=True,
+            r_detection=True,
+            detection_normalized=True,
+            r_min_speed=True,
+            voxel_vision=False,
+            r_vox=True,
+        ),
+    ),
+    (
+        "object-detector-pure-vision",
+        dict(detector_obs=True, r_detection=True, r_min_speed=False, voxel_vision=True),
+    ),
+    (
+        "semantic-curiosity",
+        dict(
+            curiosity_obs=True, r_curiosity=True, entropy_obs=False, voxel_vision=False, r_vox=True
+        ),
+    ),
+    (
+        "semantic-entropy",
+        dict(
+            entropy_obs=True,
+            train_entropy=True,
+            curiosity_obs=False,
+            r_curiosity=False,
+            r_vox=True,
+            voxel_vision=False,
+        ),
+    ),
+    (
+        "voxel-entropy++050",
+        dict(
+            entropy_obs=True,
+            train_entropy=True,
+            voxel_vision=True,
+            vox_strength=0.5,
+            octree_obs=False,
+        ),
+    ),
     ("voxel-entropy-normalized", dict(entropy_obs=True, vox_normalized=True, voxel_vision=True)),
-    ("explorer-entropy-4-nolinger-noTrainEntropy", dict(entropy_obs=True, train_entropy=False,
-                                                        r_linger=False, linger_obs=False,
-                                                        leaf_size=4)),
+    (
+        "explorer-entropy-4-nolinger-noTrainEntropy",
+        dict(entropy_obs=True, train_entropy=False, r_linger=False, linger_obs=False, leaf_size=4),
+    ),
     ("explorer-entropy-16-constrained", dict(constrained=True, leaf_size=16, train_entropy=True)),
-    ("voxel++100-nospeed-semantic-entropy", dict(entropy_obs=True, train_entropy=False,
-                                                 r_curiosity=False)),
+    (
+        "voxel++100-nospeed-semantic-entropy",
+        dict(entropy_obs=True, train_entropy=False, r_curiosity=False),
+    ),
     ("voxel++100-nospeed-semantic-curiosity", dict(curiosity_obs=True, r_curiosity=False)),
     ("voxel++100-nospeed-object-detector", dict(detector_obs=True, r_detection=False)),
-    ("ev_smallcam.explorer-8", dict(grid_variant="smallcam", scanner_variant="sphere",
-                                    leaf_size=8)),
-    ("ev_bigscanner.explorer-16", dict(scanner_variant="bigscanner", grid_variant="panoramic",
-                                       leaf_size=16)),
+    (
+        "ev_smallcam.explorer-8",
+        dict(grid_variant="smallcam", scanner_variant="sphere", leaf_size=8),
+    ),
+    (
+        "ev_bigscanner.explorer-16",
+        dict(scanner_variant="bigscanner", grid_variant="panoramic", leaf_size=16),
+    ),
     ("octree-16-constrained-pigeon-sac", dict(trainer="sac", constrained=True, pigeon_obs=True)),
     ("evsac explorer - entropy - 8", dict(trainer="sac", leaf_size=8, entropy_obs=True)),
-]  # fmt: skip
+]
 
 
 @pytest.mark.parametrize("name,expected", REPRESENTATIVE, ids=[n for n, _ in REPRESENTATIVE])

@@ -21,8 +21,9 @@ MAX_STEPS = 6
 @pytest.fixture(scope="module")
 def gym_env():
     # One adapter (one compile of reset and step) for every test of this module.
-    env = ov.OctovoxGymEnv("explorer-entropy-8", scene="island-small", num_layouts=4,
-                           max_steps=MAX_STEPS)  # fmt: skip
+    env = ov.OctovoxGymEnv(
+        "explorer-entropy-8", scene="island-small", num_layouts=4, max_steps=MAX_STEPS
+    )
     yield env
     env.close()
 

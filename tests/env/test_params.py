@@ -37,8 +37,10 @@ def _spot(env: OctovoxEnv) -> tuple[np.ndarray, float]:
     def free(p):
         lo = np.floor((p - half) / pitch).astype(int)
         hi = np.floor((p + half) / pitch).astype(int) + 1
-        return np.all(lo >= 0) and np.all(hi <= occ.shape) and np.all(
-            occ[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] == EMPTY
+        return (
+            np.all(lo >= 0)
+            and np.all(hi <= occ.shape)
+            and np.all(occ[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] == EMPTY)
         )
 
     k = int(np.argmax(np.asarray(env.vox_count[0])))
@@ -69,8 +71,13 @@ def _rollout_fn(env: OctovoxEnv, pos: np.ndarray, yaw: float, traces: list):
         def body(s, _):
             s = env.step(s, jnp.asarray(SLOW), params)
             m = s.metrics
-            return s, (s.reward, m["reward/voxel"], m["reward/min_speed"], m["voxels_scanned"],
-                       s.obs["state"])  # fmt: skip
+            return s, (
+                s.reward,
+                m["reward/voxel"],
+                m["reward/min_speed"],
+                m["voxels_scanned"],
+                s.obs["state"],
+            )
 
         return jax.lax.scan(body, state, None, length=STEPS)[1]
 
@@ -94,10 +101,12 @@ def test_a_sweep_over_reward_and_scanner_constants_is_one_vmap_that_compiles_onc
 
     want = [jax.jit(_rollout_fn(e, pos, yaw, []))(key) for e in (base, other)]
     for i, w in enumerate(want):
-        for name, a, b, c in zip(("reward", "voxel", "min_speed", "scanned", "obs"), got, flipped,
-                                 w, strict=True):  # fmt: skip
-            np.testing.assert_array_equal(np.asarray(a[i]), np.asarray(c),
-                                          err_msg=f"element {i} vs its own env: {name}")
+        for name, a, b, c in zip(
+            ("reward", "voxel", "min_speed", "scanned", "obs"), got, flipped, w, strict=True
+        ):
+            np.testing.assert_array_equal(
+                np.asarray(a[i]), np.asarray(c), err_msg=f"element {i} vs its own env: {name}"
+            )
             np.testing.assert_array_equal(np.asarray(b[1 - i]), np.asarray(a[i]), err_msg=name)
 
     # The constants took effect: unity pays the min-speed penalty on every physics step (5x) and

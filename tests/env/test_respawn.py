@@ -70,8 +70,9 @@ def test_respawn_activates_one_reserve_then_removes_the_completed(env, step, res
     reserve = np.arange(k_slots) >= k_slots - n_res
     picks_far = 0
     down = jnp.array([[0.0, 0.0, -1.0]])
-    cast = jax.jit(lambda lay, o, act: cast_rays(env.bank, env.accel, lay, o, down, 30.0, act,
-                                                 env.config.ray))  # fmt: skip
+    cast = jax.jit(
+        lambda lay, o, act: cast_rays(env.bank, env.accel, lay, o, down, 30.0, act, env.config.ray)
+    )
     for seed in range(4):
         state = _hover(env, reset(jax.random.PRNGKey(seed)))
         core = state.pipeline_state
@@ -86,8 +87,9 @@ def test_respawn_activates_one_reserve_then_removes_the_completed(env, step, res
         assert float(state.done) == 0.0 and float(core.sums.collisions) == 0.0
         assert bool(core.done_objects[j]) and float(core.goal_times[j]) == 1.0
         new = np.flatnonzero(active & ~before)
-        want = _expected_pick(xy, reserve, before, np.zeros(k_slots, bool), j,
-                              info.respawn_min_distance)  # fmt: skip
+        want = _expected_pick(
+            xy, reserve, before, np.zeros(k_slots, bool), j, info.respawn_min_distance
+        )
         assert new.tolist() == [want]  # exactly one, the rule's choice
         picks_far += np.linalg.norm(xy[want] - xy[j]) > info.respawn_min_distance
         assert active[j]  # still there until destroy_after_s has passed
@@ -122,8 +124,9 @@ def test_respawn_activates_one_reserve_then_removes_the_completed(env, step, res
         # pose collides (so the check can fail).
         inside = jnp.array([c[0], c[1], env.drone.config.half_height + 0.05])
         for shown in (False, True):
-            d = core.drone.replace(qpos=core.drone.qpos.at[:3].set(inside),
-                                   qvel=jnp.zeros_like(core.drone.qvel))  # fmt: skip
+            d = core.drone.replace(
+                qpos=core.drone.qpos.at[:3].set(inside), qvel=jnp.zeros_like(core.drone.qvel)
+            )
             probe = state.replace(
                 pipeline_state=core.replace(drone=d, active=core.active.at[j].set(shown))
             )
@@ -169,8 +172,9 @@ def test_objects_scanned_counts_past_the_six_placed(env, step, reset):
 
 
 def test_respawn_off_and_sequential_unchanged(env):
-    off = ov.make("random", scene="island-small", num_layouts=4, max_steps=T, compute_fan=False,
-                  respawn=False)  # fmt: skip
+    off = ov.make(
+        "random", scene="island-small", num_layouts=4, max_steps=T, compute_fan=False, respawn=False
+    )
     assert off.scene_info.max_objects == 6 and off.scene_info.reserve_objects == 0
     assert not off.respawn_on
     # The respawn-off bank is the respawn bank's first 6 slots (tests/scenes/test_bank.py).

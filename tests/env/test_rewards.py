@@ -423,20 +423,29 @@ def test_shortest_path_reward_is_unitys_rule():
     def inputs(walk_deg, look_deg, dist, along, in_view=False):
         f = lambda v: jnp.asarray(v, jnp.float32)
         return RewardInputs(
-            new_voxels=jnp.zeros((), jnp.int32), new_leaves=jnp.zeros((), jnp.int32),
-            look_radius=f(8.0), collided=jnp.zeros((), bool), linger_t=f(0.0), s_lin=f(1.0),
-            class_density=f(0.0), forward_input=f(0.0), speed_mean=f(2.0), target_speed=f(2.0),
-            voxels_in_view=jnp.asarray(in_view), walk_angle=f(math.radians(walk_deg)),
-            look_angle=f(math.radians(look_deg)), target_dist=f(dist), speed_to_target=f(along),
-            has_target=jnp.ones((), bool), detections=jnp.zeros((), jnp.int32),
-        )  # fmt: skip
+            new_voxels=jnp.zeros((), jnp.int32),
+            new_leaves=jnp.zeros((), jnp.int32),
+            look_radius=f(8.0),
+            collided=jnp.zeros((), bool),
+            linger_t=f(0.0),
+            s_lin=f(1.0),
+            class_density=f(0.0),
+            forward_input=f(0.0),
+            speed_mean=f(2.0),
+            target_speed=f(2.0),
+            voxels_in_view=jnp.asarray(in_view),
+            walk_angle=f(math.radians(walk_deg)),
+            look_angle=f(math.radians(look_deg)),
+            target_dist=f(dist),
+            speed_to_target=f(along),
+            has_target=jnp.ones((), bool),
+            detections=jnp.zeros((), jnp.int32),
+        )
 
     # d = 11 - 1 = 10, strength 10 / 12; walk 90 deg, look -45 deg; 0.5 m/s towards the target
     # against a target speed of 2: e = 1.5.
     p = 10.0 / 12.0
-    want = (
-        0.01 * (1 - p * 90 / 180) ** 8 + 0.01 * (1 - p * 45 / 180) ** 8 - 1.5 / 3.5
-    )  # fmt: skip
+    want = 0.01 * (1 - p * 90 / 180) ** 8 + 0.01 * (1 - p * 45 / 180) ** 8 - 1.5 / 3.5
     for rp in (THESIS, UNITY):
         assert float(shortest_path(inputs(90, -45, 11.0, 0.5), rp, agent)) == pytest.approx(
             want, rel=1e-5
@@ -466,8 +475,9 @@ def test_oracle_angles_are_signed_left_positive_and_errors_absolute():
         # Heading turned `turn` degrees clockwise from the bearing: the target is `turn` degrees
         # to the left (counter-clockwise positive). Drifting 1 m/s at the bearing + 60 deg.
         drift = phi + math.radians(60.0)
-        placed = place(s, state, pos, phi - math.radians(turn),
-                       vel=(math.cos(drift), math.sin(drift), 0.0))  # fmt: skip
+        placed = place(
+            s, state, pos, phi - math.radians(turn), vel=(math.cos(drift), math.sin(drift), 0.0)
+        )
         c = placed.pipeline_state
         angles = s.env._target_angles(c)
         walk, look, along = angles.walk, angles.look, angles.speed_to_target
@@ -476,10 +486,19 @@ def test_oracle_angles_are_signed_left_positive_and_errors_absolute():
         assert math.degrees(float(walk)) == pytest.approx(-60.0, abs=1e-3)
         assert float(along) == pytest.approx(math.cos(math.radians(60.0)), abs=1e-5)
         vec = obs_lib.vector_obs(
-            layout, drone=c.drone, spawn=c.spawn, size=jnp.ones(3), target_speed=0.0,
-            octree=lambda: None, linger=0.0, walk_angle=walk, look_angle=look, detections=0,
-            class_density=0.0, s_lin=1.0,
-        )  # fmt: skip
+            layout,
+            drone=c.drone,
+            spawn=c.spawn,
+            size=jnp.ones(3),
+            target_speed=0.0,
+            octree=lambda: None,
+            linger=0.0,
+            walk_angle=walk,
+            look_angle=look,
+            detections=0,
+            class_density=0.0,
+            s_lin=1.0,
+        )
         np.testing.assert_allclose(np.asarray(vec), [-60.0 / 180.0, turn / 180.0], atol=1e-5)
         # The metric is the absolute error, whichever side the target is on.
         out = s.step(placed, HOVER)

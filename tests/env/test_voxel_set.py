@@ -74,8 +74,9 @@ def test_completion_with_the_unity_set(envs):
     shell_left = np.asarray(envs["shell"].vox_count[lay, k]) - counted[k].sum()
     assert shell_left > 0  # the shell would still ask for these
     states = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), state)
-    states = states.replace(pipeline_state=states.pipeline_state.replace(
-        scanned=jnp.asarray(np.stack([full, short]))))  # fmt: skip
+    states = states.replace(
+        pipeline_state=states.pipeline_state.replace(scanned=jnp.asarray(np.stack([full, short])))
+    )
     out = jax.jit(jax.vmap(env.step))(states, jnp.zeros((2, 4)))
     done = np.asarray(out.pipeline_state.done_objects)[:, k]
     assert done.tolist() == [True, False]

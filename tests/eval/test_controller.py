@@ -54,8 +54,10 @@ def rollout(env):
 
     f = jax.jit(run)
     key = jax.random.PRNGKey(0)
-    return {name: jax.device_get(f(key, jnp.asarray(name == "scripted")))
-            for name in ("scripted", "random")}  # fmt: skip
+    return {
+        name: jax.device_get(f(key, jnp.asarray(name == "scripted")))
+        for name in ("scripted", "random")
+    }
 
 
 def _complete(env, core) -> np.ndarray:
@@ -119,8 +121,15 @@ def test_clearance_matches_the_capsule_collision_test(env):
 
     def both(p):
         clear, _ = ctrl.clearance(_at(core, p))
-        hits = capsule_hits(env.bank.occ, core.layout, p[None], pitch=pitch, radius=d.radius,
-                            half_segment=d.half_segment, span=0.0)  # fmt: skip
+        hits = capsule_hits(
+            env.bank.occ,
+            core.layout,
+            p[None],
+            pitch=pitch,
+            radius=d.radius,
+            half_segment=d.half_segment,
+            span=0.0,
+        )
         return jnp.min(clear), hits.solid[0] | hits.boundary[0]
 
     clear, touch = jax.device_get(jax.jit(jax.vmap(both))(poses))

@@ -33,17 +33,33 @@ def result():
     trace = jax.device_get(core)
     start = np.asarray(trace.drone.pos)
     roll = types.SimpleNamespace(
-        trace=trace, trace_episode=0, start_pos=start[None],
-        log=types.SimpleNamespace(trace_pos=np.repeat(start[None], 5, 0),
-                                  coverage=np.zeros((5, 1))),
-    )  # fmt: skip
+        trace=trace,
+        trace_episode=0,
+        start_pos=start[None],
+        log=types.SimpleNamespace(
+            trace_pos=np.repeat(start[None], 5, 0), coverage=np.zeros((5, 1))
+        ),
+    )
     return {
-        "label": "synthetic", "agent": "random", "scene": "island-small", "test": None,
-        "episodes": 1, "max_steps": 5, "decision_seconds": 0.1, "seed": 0, "num_layouts": 4,
-        "device": "cpu", "run_dir": None, "timing": {"decisions_per_second": None},
-        "per_episode": {}, "summary": {}, "metrics_per_episode": per,
-        "metrics": M.metrics_summary(per), "_rollout": roll, "_env": env,
-    }  # fmt: skip
+        "label": "synthetic",
+        "agent": "random",
+        "scene": "island-small",
+        "test": None,
+        "episodes": 1,
+        "max_steps": 5,
+        "decision_seconds": 0.1,
+        "seed": 0,
+        "num_layouts": 4,
+        "device": "cpu",
+        "run_dir": None,
+        "timing": {"decisions_per_second": None},
+        "per_episode": {},
+        "summary": {},
+        "metrics_per_episode": per,
+        "metrics": M.metrics_summary(per),
+        "_rollout": roll,
+        "_env": env,
+    }
 
 
 def test_the_map_draws_the_reported_voxel_counts(result, tmp_path):

@@ -76,10 +76,12 @@ def test_straight_flight_times_and_seconds_per_metre():
 
 def test_goal_spawn_distance_follows_the_completion_order():
     start = np.array([[1.0, 2.0, 0.0], [0.0, 0.0, 0.0]])
-    centres = np.array([
-        [[4.0, 6.0, 0.0], [1.0, 2.0, 10.0], [1.0, 2.0, 0.5], [0.0, 0.0, 0.0]],
-        [[3.0, 4.0, 0.0], [0.0, 0.0, 1.0], [6.0, 8.0, 0.0], [9.0, 9.0, 9.0]],
-    ])  # fmt: skip
+    centres = np.array(
+        [
+            [[4.0, 6.0, 0.0], [1.0, 2.0, 10.0], [1.0, 2.0, 0.5], [0.0, 0.0, 0.0]],
+            [[3.0, 4.0, 0.0], [0.0, 0.0, 1.0], [6.0, 8.0, 0.0], [9.0, 9.0, 9.0]],
+        ]
+    )
     # Episode 0 completed slot 2 first (decision 5), then slot 0 (decision 9); slot 1 never.
     # Episode 1 completed slots 3, 1 and 2 (decisions 1, 7, 7: a tie keeps the slot order).
     times = np.array([[9.0, -1.0, 5.0, -1.0], [-1.0, 7.0, 7.0, 1.0]])
@@ -91,8 +93,9 @@ def test_goal_spawn_distance_follows_the_completion_order():
 
 def test_scanning_time_counts_in_the_interval_but_not_in_the_path():
     # 10 m at 5 m/s = 20 decisions, then 30 decisions hovering while scanning.
-    pos, objs, reached_at = straight_flight([(10.0, 0.0), (10.0, 5.0), (10.0, 10.0)], 5.0,
-                                            linger=(30, 0, 10))  # fmt: skip
+    pos, objs, reached_at = straight_flight(
+        [(10.0, 0.0), (10.0, 5.0), (10.0, 10.0)], 5.0, linger=(30, 0, 10)
+    )
     assert reached_at == [50, 60, 80]
     path = M.path_length(pos, start=np.zeros(3))
     per = M.obj_goal_episodes(objs[:, None], path[:, None], DT)
@@ -127,8 +130,14 @@ def test_goal_never_reached_is_missing_not_zero():
     # Nobody reached a fourth goal: missing (None), not zero.
     per4 = M.obj_goal_episodes(objs, path, DT, num_goals=4)
     s4 = M.obj_goal_summary(per4)
-    assert s4["time_to_goal_4"] == {"mean": None, "std": None, "min": None, "max": None,
-                                    "n": 0, "of": 3}  # fmt: skip
+    assert s4["time_to_goal_4"] == {
+        "mean": None,
+        "std": None,
+        "min": None,
+        "max": None,
+        "n": 0,
+        "of": 3,
+    }
     assert s4["avg_time_to_goal"]["mean"] is None
 
 

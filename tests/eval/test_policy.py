@@ -60,8 +60,9 @@ def runner_for(env, toy_runner, seed=1):
 
 def test_load_run_restores_the_actor(tmp_path, env, toy_runner):
     runner, ac, params = runner_for(env, toy_runner)
-    run_dir = write_run(tmp_path / "r1", runner, toy_runner[1], AGENT,
-                        observation_size=env.observation_size)  # fmt: skip
+    run_dir = write_run(
+        tmp_path / "r1", runner, toy_runner[1], AGENT, observation_size=env.observation_size
+    )
     run = P.load_run(run_dir)
     assert run.agent == AGENT and run.scene == "island-small" and run.step == 7
     assert run.network == NET and run.action_clip == 3.0 and run.algorithm == "ppo"
@@ -71,12 +72,14 @@ def test_load_run_restores_the_actor(tmp_path, env, toy_runner):
     obs = {"state": jax.random.normal(jax.random.PRNGKey(3), (5, *env.observation_size["state"]))}
     pol = P.network_policy(run, env, deterministic=True)
     mean, log_std = ac.policy(params, obs)
-    np.testing.assert_allclose(pol(obs, None, jax.random.PRNGKey(0)), np.clip(mean, -3, 3) / 3,
-                               rtol=1e-6, atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        pol(obs, None, jax.random.PRNGKey(0)), np.clip(mean, -3, 3) / 3, rtol=1e-6, atol=1e-6
+    )
     sampled = P.network_policy(run, env)(obs, None, jax.random.PRNGKey(0))
     noise = jax.random.normal(jax.random.PRNGKey(0), mean.shape)
-    np.testing.assert_allclose(sampled, jnp.clip(mean + jnp.exp(log_std) * noise, -3, 3) / 3,
-                               rtol=1e-6, atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        sampled, jnp.clip(mean + jnp.exp(log_std) * noise, -3, 3) / 3, rtol=1e-6, atol=1e-6
+    )
 
 
 def test_latest_run_picks_the_newest_checkpoint(tmp_path, env, toy_runner):
@@ -86,16 +89,22 @@ def test_latest_run_picks_the_newest_checkpoint(tmp_path, env, toy_runner):
     write_run(tmp_path / "b", runner, toy_runner[1], AGENT, observation_size=env.observation_size)
     (tmp_path / "baselines").mkdir()  # eval output folders are not runs
     assert P.latest_run(tmp_path).name == "b"
-    write_run(tmp_path / "a", runner, toy_runner[1], AGENT, step=8,
-              observation_size=env.observation_size)  # fmt: skip
+    write_run(
+        tmp_path / "a", runner, toy_runner[1], AGENT, step=8, observation_size=env.observation_size
+    )
     assert P.latest_run(tmp_path).name == "a"
 
 
 def test_other_observation_layout_is_a_one_line_error(tmp_path, env, toy_runner):
     # Parameters for the blind agent's 160 inputs, but the run says it was an explorer with a grid.
     runner, _, _ = runner_for(env, toy_runner)
-    run_dir = write_run(tmp_path / "r2", runner, toy_runner[1], "explorer-entropy-8",
-                        observation_size=env.observation_size)  # fmt: skip
+    run_dir = write_run(
+        tmp_path / "r2",
+        runner,
+        toy_runner[1],
+        "explorer-entropy-8",
+        observation_size=env.observation_size,
+    )
     spec = darpa.EvalSpec(test="obj-goal", run_dir=str(run_dir), num_layouts=4)
     with pytest.raises(P.RunError) as e:
         darpa.prepare(spec)
@@ -107,8 +116,9 @@ def test_an_actor_that_does_not_fit_its_recorded_layout_is_refused(tmp_path, env
     # The run records the explorer's layout (with a grid) but holds the blind agent's actor.
     runner, _, _ = runner_for(env, toy_runner)
     sizes = {"state": (410,), "grid": (27, 60, 4)}
-    run_dir = write_run(tmp_path / "r4", runner, toy_runner[1], "explorer-entropy-8",
-                        observation_size=sizes)  # fmt: skip
+    run_dir = write_run(
+        tmp_path / "r4", runner, toy_runner[1], "explorer-entropy-8", observation_size=sizes
+    )
     with pytest.raises(P.RunError) as e:
         P.load_run(run_dir)
     msg = str(e.value)
@@ -120,8 +130,7 @@ def test_without_a_record_the_layout_is_the_checkpointed_env_state_s(tmp_path, t
     runner, cfg = toy_runner
     run = P.load_run(write_run(tmp_path / "toy", runner, cfg, "toy-pointmass"))
     assert run.observation_size == {k: tuple(v) for k, v in PointMassEnv().observation_size.items()}
-    jax.tree_util.tree_map(np.testing.assert_array_equal, run.actor_params,
-                           runner.params["actor"])  # fmt: skip
+    jax.tree_util.tree_map(np.testing.assert_array_equal, run.actor_params, runner.params["actor"])
 
 
 def test_toy_run_and_missing_checkpoint_errors(tmp_path, toy_runner):
@@ -138,8 +147,9 @@ def test_toy_run_and_missing_checkpoint_errors(tmp_path, toy_runner):
 
 def test_corrupt_checkpoint_is_refused(tmp_path, env, toy_runner):
     runner, _, _ = runner_for(env, toy_runner)
-    run_dir = write_run(tmp_path / "bad", runner, toy_runner[1], AGENT,
-                        observation_size=env.observation_size)  # fmt: skip
+    run_dir = write_run(
+        tmp_path / "bad", runner, toy_runner[1], AGENT, observation_size=env.observation_size
+    )
     state = next((run_dir / "checkpoints").iterdir()) / "state.npz"
     data = bytearray(state.read_bytes())
     data[len(data) // 2] ^= 0xFF
@@ -154,13 +164,15 @@ def test_recorded_observation_size_is_checked(tmp_path, env, toy_runner):
     small = {"state": (150,)}
     params = ac.init(jax.random.PRNGKey(1), example_obs(small, 1))
     other = toy_runner[0].replace(params=params, opt_state=adam_init(params))
-    run = P.load_run(write_run(tmp_path / "r150", other, toy_runner[1], AGENT,
-                               observation_size=small))  # fmt: skip
+    run = P.load_run(
+        write_run(tmp_path / "r150", other, toy_runner[1], AGENT, observation_size=small)
+    )
     with pytest.raises(P.RunError, match=r"trained for observations \{'state': \(150,\)\}"):
         P.check_compatible(run, env, "env-goal")
     runner, _, _ = runner_for(env, toy_runner)
-    run_dir = write_run(tmp_path / "r3", runner, toy_runner[1], AGENT,
-                        observation_size=env.observation_size)  # fmt: skip
+    run_dir = write_run(
+        tmp_path / "r3", runner, toy_runner[1], AGENT, observation_size=env.observation_size
+    )
     cfg = json.loads((run_dir / "config.json").read_text())
     cfg["args"]["env_overrides"] = {"reward_profile": "unity", "num_layouts": 64}
     (run_dir / "config.json").write_text(json.dumps(cfg))
@@ -174,19 +186,38 @@ def test_a_trained_sac_run_is_evaluated_as_a_ppo_run_is(tmp_path, env):
     # A tiny SAC run of the blind agent through the command line, then eval/policy + eval/rollout.
     run_dir = tmp_path / "sac"
     argv = [
-        "--agent", f"{AGENT}-sac", "--scene", "island-small", "--env-override", "num_layouts=4",
-        "--env-override", "max_steps=20", "--num-envs", "4", "--rollout-length", "4",
-        "--hidden-units", "16", "--num-layers", "1", "--sac-batch-size", "8",
-        "--steps-per-update", "8", "--total-steps", "32", "--no-tensorboard",
-        "--out", str(run_dir),
-    ]  # fmt: skip
+        "--agent",
+        f"{AGENT}-sac",
+        "--scene",
+        "island-small",
+        "--env-override",
+        "num_layouts=4",
+        "--env-override",
+        "max_steps=20",
+        "--num-envs",
+        "4",
+        "--rollout-length",
+        "4",
+        "--hidden-units",
+        "16",
+        "--num-layers",
+        "1",
+        "--sac-batch-size",
+        "8",
+        "--steps-per-update",
+        "8",
+        "--total-steps",
+        "32",
+        "--no-tensorboard",
+        "--out",
+        str(run_dir),
+    ]
     assert cli.main(argv) == 0
     run = P.load_run(run_dir)
     assert run.algorithm == "sac" and run.agent == f"{AGENT}-sac" and run.step == 2
     # The actor as the trainer saved it, read by structure from the whole runner checkpoint.
     runner = restore_latest(run_dir, jax.eval_shape(lambda: _sac_runner(run, env)))[0]
-    jax.tree_util.tree_map(np.testing.assert_array_equal, run.actor_params,
-                           runner.params["actor"])  # fmt: skip
+    jax.tree_util.tree_map(np.testing.assert_array_equal, run.actor_params, runner.params["actor"])
     P.check_compatible(run, env, "in-depth (island-small)")
     # The evaluation policy is the trainer's: tanh of the mean, or of a clamped-Gaussian sample.
     trainer = SACTrainer(env, SACConfig(network=run.network))
@@ -199,8 +230,15 @@ def test_a_trained_sac_run_is_evaluated_as_a_ppo_run_is(tmp_path, env):
     np.testing.assert_allclose(sampled, jnp.tanh(mean + jnp.exp(log_std) * noise), rtol=1e-6)
     assert np.abs(np.asarray(sampled)).max() <= 1.0
     # And the whole evaluation runs on it (darpa.prepare builds the same policy).
-    spec = darpa.EvalSpec(test=None, run_dir=str(run_dir), scene="island-small", num_layouts=4,
-                          num_episodes=2, max_steps=6, chunk=6)  # fmt: skip
+    spec = darpa.EvalSpec(
+        test=None,
+        run_dir=str(run_dir),
+        scene="island-small",
+        num_layouts=4,
+        num_episodes=2,
+        max_steps=6,
+        chunk=6,
+    )
     prep = darpa.prepare(spec)
     roll = run_rollout(prep.env, prep.policy, RolloutConfig(num_episodes=2, chunk=6), 6)
     assert roll.decisions == 6 and np.all(roll.log.path[-1] > 0)

@@ -17,12 +17,23 @@ DT = 0.1
 def fake_result(label, test, per, summary, n):
     m = {"f1": np.linspace(0.1, 0.2, n), "objects_scanned": np.arange(n, dtype=float)}
     return {
-        "label": label, "agent": "explorer-entropy-8", "scene": "darpa-obj", "test": test,
-        "episodes": n, "max_steps": 8000, "decision_seconds": DT, "seed": 0, "num_layouts": 8,
-        "device": "cpu", "run_dir": None, "timing": {"decisions_per_second": 123.0},
-        "per_episode": per, "summary": summary, "metrics_per_episode": m,
+        "label": label,
+        "agent": "explorer-entropy-8",
+        "scene": "darpa-obj",
+        "test": test,
+        "episodes": n,
+        "max_steps": 8000,
+        "decision_seconds": DT,
+        "seed": 0,
+        "num_layouts": 8,
+        "device": "cpu",
+        "run_dir": None,
+        "timing": {"decisions_per_second": 123.0},
+        "per_episode": per,
+        "summary": summary,
+        "metrics_per_episode": m,
         "metrics": M.metrics_summary(m),
-    }  # fmt: skip
+    }
 
 
 def obj_result(label="run-a"):
@@ -102,21 +113,38 @@ def test_to_jsonable_missing_values():
 
 def test_in_depth_table_in_the_thesis_layout():
     m = {
-        "episode_length_pct": np.array([88.0, 90.0]), "objects_scanned": np.array([2.0, 1.0]),
-        "f1_thesis": np.array([0.3, 0.2]), "f1": np.array([0.1, 0.06]),
+        "episode_length_pct": np.array([88.0, 90.0]),
+        "objects_scanned": np.array([2.0, 1.0]),
+        "f1_thesis": np.array([0.3, 0.2]),
+        "f1": np.array([0.1, 0.06]),
         "leaves_visited": np.array([19.0, 21.0]),
         "leaves_visited_pct_thesis": np.array([3.8, 4.2]),
         "visited_volume_thesis": np.array([152.0, 168.0]),
-    }  # fmt: skip
+    }
     res = fake_result("run-c", "in-depth", {}, {}, 2)
     res["metrics_per_episode"], res["metrics"] = m, M.metrics_summary(m)
     lines = report.comparison_markdown([res]).splitlines()
     cols = [c.strip() for c in lines[2].strip("|").split("|")]
-    assert cols[:8] == ["Method", "Episode Length %", "Total Objects Scanned",
-                        "F1-score (thesis fit)", "F1-score (ours)", "Octree Leaf Nodes Visited",
-                        "Octree Leaf Nodes Visited %", "Visited Volume (m^3)"]  # fmt: skip
+    assert cols[:8] == [
+        "Method",
+        "Episode Length %",
+        "Total Objects Scanned",
+        "F1-score (thesis fit)",
+        "F1-score (ours)",
+        "Octree Leaf Nodes Visited",
+        "Octree Leaf Nodes Visited %",
+        "Visited Volume (m^3)",
+    ]
     row = [c.strip() for c in lines[4].strip("|").split("|")]
     # mean ± population SD over the two episodes; metrics the result lacks are "-".
-    assert row[:8] == ["run-c", "89 ± 1", "1.50 ± 0.50", "0.25 ± 0.05", "0.08 ± 0.02",
-                       "20.00 ± 1.00", "4.00 ± 0.20", "160 ± 8"]  # fmt: skip
+    assert row[:8] == [
+        "run-c",
+        "89 ± 1",
+        "1.50 ± 0.50",
+        "0.25 ± 0.05",
+        "0.08 ± 0.02",
+        "20.00 ± 1.00",
+        "4.00 ± 0.20",
+        "160 ± 8",
+    ]
     assert row[8] == "-"

@@ -36,9 +36,13 @@ def env():
     # objects count as scanned at a quarter of their voxels, so the scripted controller completes
     # some within LIMIT decisions.
     return octovox_jax.make(
-        "random", scene="island-small", num_layouts=4, max_steps=LIMIT, compute_fan=False,
+        "random",
+        scene="island-small",
+        num_layouts=4,
+        max_steps=LIMIT,
+        compute_fan=False,
         object_scanned_threshold=0.25,
-    )  # fmt: skip
+    )
 
 
 @pytest.fixture(scope="module")
@@ -166,11 +170,19 @@ def test_metrics_agree_with_a_recomputation(rolled, reference, env):
         assert m["visited_volume_m3"][e] == pytest.approx(
             len(reference["visited"][e]) * cfg.leaf**3
         )
-    f1 = M.f1_score(m["objects_scanned"], m["objects_present"], m["visited_volume_m3"],
-                    float(np.prod(env.scene_info.size)))  # fmt: skip
+    f1 = M.f1_score(
+        m["objects_scanned"],
+        m["objects_present"],
+        m["visited_volume_m3"],
+        float(np.prod(env.scene_info.size)),
+    )
     np.testing.assert_allclose(m["f1"], f1, rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(m["f1_thesis"], M.f1_thesis(m["objects_scanned"],
-                               m["visited_volume_thesis"]), rtol=1e-5, atol=1e-7)  # fmt: skip
+    np.testing.assert_allclose(
+        m["f1_thesis"],
+        M.f1_thesis(m["objects_scanned"], m["visited_volume_thesis"]),
+        rtol=1e-5,
+        atol=1e-7,
+    )
     pct = M.leaves_visited_pct_thesis(m["leaves_visited"], env.scene_info.size, cfg.leaf)
     np.testing.assert_allclose(m["leaves_visited_pct_thesis"], pct, rtol=1e-5)
 
@@ -191,12 +203,25 @@ def test_ended_episodes_stay_frozen(rolled):
 
 def test_result_files_and_plots(rolled, env, tmp_path):
     spec = darpa.EvalSpec(test="obj-goal", baseline="scripted", num_episodes=E, seed=3)
-    prepared = darpa.Prepared(env=env, policy=None, label="scripted", agent="random",
-                              scene="island-small", max_steps=LIMIT, run=None)  # fmt: skip
+    prepared = darpa.Prepared(
+        env=env,
+        policy=None,
+        label="scripted",
+        agent="random",
+        scene="island-small",
+        max_steps=LIMIT,
+        run=None,
+    )
     result = darpa.make_result(spec, prepared, rolled)
     written = {p.name for p in report.write_result(result, tmp_path)}
-    assert {"result.json", "summary.csv", "episodes.csv", "table.md", "coverage.png",
-            "map.png"} <= written  # fmt: skip
+    assert {
+        "result.json",
+        "summary.csv",
+        "episodes.csv",
+        "table.md",
+        "coverage.png",
+        "map.png",
+    } <= written
     for name in ("coverage.png", "map.png"):
         img = plt.imread(tmp_path / name)
         assert img.ndim == 3 and img.shape[0] > 300 and img.std() > 0.05  # a drawn, non-blank image
@@ -229,8 +254,15 @@ def test_video_3d_view_and_top_down_map_fallback(rolled, env, tmp_path, monkeypa
     from octovox_jax.eval import video
 
     spec = darpa.EvalSpec(test=None, baseline="scripted", num_episodes=E, seed=3)
-    prepared = darpa.Prepared(env=env, policy=None, label="scripted", agent="random",
-                              scene="island-small", max_steps=LIMIT, run=None)  # fmt: skip
+    prepared = darpa.Prepared(
+        env=env,
+        policy=None,
+        label="scripted",
+        agent="random",
+        scene="island-small",
+        max_steps=LIMIT,
+        run=None,
+    )
     result = darpa.make_result(spec, prepared, rolled)
     model, ids = video.build_video_model(env, rolled.trace)
     valid = np.asarray(env.bank.vox_valid[int(rolled.trace.layout)])

@@ -70,8 +70,18 @@ def test_random_row_end_to_end(tmp_path, capsys):
     """A baseline row runs, writes its result, is skipped the second time and reaches the
     report; the result's per-seed means agree with its per-episode numbers."""
     res = tmp_path / "results"
-    argv = ["run", "random", "--scene", "island-small", "--episodes", "3", "--results", str(res),
-            "--runs", str(tmp_path / "runs")]  # fmt: skip
+    argv = [
+        "run",
+        "random",
+        "--scene",
+        "island-small",
+        "--episodes",
+        "3",
+        "--results",
+        str(res),
+        "--runs",
+        str(tmp_path / "runs"),
+    ]
     # A short episode keeps this test cheap: the row evaluates at 1000 decisions by default.
     row = rows.ROWS["random"]
     small = {"eval_steps": (40,), "env_overrides": (("num_layouts", 4),)}
@@ -102,12 +112,29 @@ def test_trained_row_end_to_end(tmp_path, capsys):
     res, runs = tmp_path / "results", tmp_path / "runs"
     base = rows.ROWS["explorer-entropy-8"]
     toy = dataclasses.replace(
-        base, name="toy-ee8", scene="island-small", seeds=2, num_envs=8, total_steps=8 * 8 * 2,
-        train_args=("--rollout-length", "8", "--minibatch-size", "32", "--hidden-units", "16",
-                    "--num-layers", "1"),
-        env_overrides=(("num_layouts", 4),), eval_steps=(20,), episodes=2,
-        darpa=("obj-goal",), darpa_episodes=2, darpa_steps=20,
-    )  # fmt: skip
+        base,
+        name="toy-ee8",
+        scene="island-small",
+        seeds=2,
+        num_envs=8,
+        total_steps=8 * 8 * 2,
+        train_args=(
+            "--rollout-length",
+            "8",
+            "--minibatch-size",
+            "32",
+            "--hidden-units",
+            "16",
+            "--num-layers",
+            "1",
+        ),
+        env_overrides=(("num_layouts", 4),),
+        eval_steps=(20,),
+        episodes=2,
+        darpa=("obj-goal",),
+        darpa_episodes=2,
+        darpa_steps=20,
+    )
     rows.ROWS["toy-ee8"] = toy
     try:
         argv = ["run", "toy-ee8", "--results", str(res), "--runs", str(runs)]
@@ -120,9 +147,14 @@ def test_trained_row_end_to_end(tmp_path, capsys):
             full = policy_lib.load_run(runs / "toy-ee8" / f"seed-{s}")
             cut = policy_lib.load_run(tmp_path / "policies" / "toy-ee8" / f"seed-{s}")
             assert cut.agent == full.agent and cut.step == full.step
-            assert all(np.array_equal(a, b) for a, b in zip(
-                jax.tree_util.tree_leaves(full.actor_params),
-                jax.tree_util.tree_leaves(cut.actor_params), strict=True))  # fmt: skip
+            assert all(
+                np.array_equal(a, b)
+                for a, b in zip(
+                    jax.tree_util.tree_leaves(full.actor_params),
+                    jax.tree_util.tree_leaves(cut.actor_params),
+                    strict=True,
+                )
+            )
             big = (runs / "toy-ee8" / f"seed-{s}" / "checkpoints").rglob("state.npz")
             small = (tmp_path / "policies" / "toy-ee8" / f"seed-{s}").rglob("state.npz")
             assert next(small).stat().st_size < max(p.stat().st_size for p in big)
@@ -162,8 +194,10 @@ def test_claims_verdicts_from_results():
     def res(name, objs):
         return {"row": name, "eval": {"1000": {"per_seed": [{"objects_scanned": o} for o in objs]}}}
 
-    results = {"voxel++100-nospeed": res("voxel++100-nospeed", [1.5, 1.6, 1.4]),
-               "voxel++100": res("voxel++100", [0.2, 0.3, 0.25])}  # fmt: skip
+    results = {
+        "voxel++100-nospeed": res("voxel++100-nospeed", [1.5, 1.6, 1.4]),
+        "voxel++100": res("voxel++100", [0.2, 0.3, 0.25]),
+    }
     c7 = next(c for c in claims.CLAIMS if c.key == "C7")
     assert claims.compare(results, c7.comparisons[0])["verdict"] == "held"
     results["voxel++100"] = res("voxel++100", [2.5, 2.6, 2.4])

@@ -40,8 +40,10 @@ ENVS = 4
 def _perturb(params, key, scale=0.05):
     leaves, tree = jax.tree_util.tree_flatten(params)
     keys = jax.random.split(key, len(leaves))
-    moved = [x + scale * (1 + jnp.abs(x)) * jax.random.normal(k, x.shape)
-             for x, k in zip(leaves, keys, strict=True)]  # fmt: skip
+    moved = [
+        x + scale * (1 + jnp.abs(x)) * jax.random.normal(k, x.shape)
+        for x, k in zip(leaves, keys, strict=True)
+    ]
     return jax.tree_util.tree_unflatten(tree, moved)
 
 
@@ -59,7 +61,7 @@ def _write_run(path, runner, cfg, algorithm, env):
             "agent": AGENT + ("-sac" if algorithm == "sac" else ""),
             "scene": "island-small",
             "env_overrides": OVERRIDES,
-        },  # fmt: skip
+        },
         "observation_size": {k: list(v) for k, v in env.observation_size.items()},
         "config": dataclasses.asdict(cfg),
     }
@@ -94,12 +96,13 @@ def runs(tmp_path_factory):
     runner = runner.replace(params=params)
     _write_run(root / "ppo", runner, cfg, "ppo", env)
 
-    sac_cfg = SACConfig(num_envs=ENVS, rollout_length=4, buffer_size=64, batch_size=8,
-                        network=NET)  # fmt: skip
+    sac_cfg = SACConfig(num_envs=ENVS, rollout_length=4, buffer_size=64, batch_size=8, network=NET)
     sac = SACTrainer(_ResetTo(batched, runner.env_state), sac_cfg)
     sac_runner = sac.init_fn(jax.random.PRNGKey(2))
-    sac_params = {**sac_runner.params,
-                  "actor": _trained(sac_runner.params["actor"], jax.random.PRNGKey(3))}  # fmt: skip
+    sac_params = {
+        **sac_runner.params,
+        "actor": _trained(sac_runner.params["actor"], jax.random.PRNGKey(3)),
+    }
     sac_runner = sac_runner.replace(params=sac_params)
     _write_run(root / "sac", sac_runner, sac_cfg, "sac", env)
 
@@ -198,9 +201,11 @@ def test_every_visual_encoder_matches(encoder, runs):
 def test_bad_run_dirs_are_one_line_errors(tmp_path, runs, capsys, monkeypatch):
     (tmp_path / "empty").mkdir()
     (tmp_path / "seeds" / "seed-0" / "checkpoints").mkdir(parents=True)
-    for target, expected in ((tmp_path / "empty", "no checkpoint under"),
-                             (tmp_path / "missing", "no run directory"),
-                             (tmp_path / "seeds", "export one seed, e.g.")):  # fmt: skip
+    for target, expected in (
+        (tmp_path / "empty", "no checkpoint under"),
+        (tmp_path / "missing", "no run directory"),
+        (tmp_path / "seeds", "export one seed, e.g."),
+    ):
         assert export.main([str(target)]) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("error: ") and expected in err and "\n" not in err

@@ -18,13 +18,19 @@ def test_sb3_ppo_trains_on_the_single_env():
     from stable_baselines3.common.env_checker import check_env
 
     torch.set_num_threads(1)
-    env = ov.OctovoxGymEnv("explorer-entropy-8", scene="island-small", num_layouts=4,
-                           max_steps=128)  # fmt: skip
+    env = ov.OctovoxGymEnv("explorer-entropy-8", scene="island-small", num_layouts=4, max_steps=128)
     check_env(env, warn=True, skip_render_check=True)  # SB3's own checker
     model = sb3.PPO(
-        "MultiInputPolicy", env, n_steps=512, batch_size=128, n_epochs=2, seed=0, device="cpu",
-        policy_kwargs={"net_arch": [32, 32]}, verbose=0,
-    )  # fmt: skip
+        "MultiInputPolicy",
+        env,
+        n_steps=512,
+        batch_size=128,
+        n_epochs=2,
+        seed=0,
+        device="cpu",
+        policy_kwargs={"net_arch": [32, 32]},
+        verbose=0,
+    )
     before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(total_timesteps=STEPS)
     assert model.num_timesteps >= STEPS

@@ -26,8 +26,17 @@ def run(positions, cfg):
 def test_scripted_sequence():
     cfg = lg.LingerConfig(leaf=8.0)
     # Spawn in leaf (0, 0, 0); hover 3 decisions, cross into x-leaf 1, stay 2, cross back.
-    path = [[1, 1, 1], [2, 1, 1], [7.9, 1, 1], [3, 3, 3], [8.1, 1, 1], [15, 7, 7], [9, 2, 2],
-            [4, 4, 4], [4, 4, 4]]  # fmt: skip
+    path = [
+        [1, 1, 1],
+        [2, 1, 1],
+        [7.9, 1, 1],
+        [3, 3, 3],
+        [8.1, 1, 1],
+        [15, 7, 7],
+        [9, 2, 2],
+        [4, 4, 4],
+        [4, 4, 4],
+    ]
     t, n = run(path, cfg)
     np.testing.assert_array_equal(n, [1, 2, 3, 0, 1, 2, 0, 1])
     np.testing.assert_allclose(t, [0.01, 0.02, 0.03, 0.0, 0.01, 0.02, 0.0, 0.01], atol=1e-7)

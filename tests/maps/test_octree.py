@@ -159,9 +159,17 @@ def test_update_and_obs_match_reference(cfg):
             state, n_new = update(state, pos, dirs, dist, hit, cfg.look_radius)
             p64 = pos.astype(np.float64)
             leaf, hits, scan, n_ref = ref_update(
-                leaf, hits, scan, p64, dirs, dist.astype(np.float64), hit, cfg.look_radius, cfg,
+                leaf,
+                hits,
+                scan,
+                p64,
+                dirs,
+                dist.astype(np.float64),
+                hit,
+                cfg.look_radius,
+                cfg,
                 step,
-            )  # fmt: skip
+            )
             got_leaf, got_hits = np.asarray(state.leaf), np.asarray(state.hits)
             got_scan = np.asarray(state.scan)
             diff = (got_leaf != leaf) | (got_hits != hits) | (got_scan != scan)
@@ -211,9 +219,14 @@ def test_hand_case_one_axis_ray():
     assert leaf[0, 1, 0] == oc.EMPTY and leaf[0, 2, 0] == oc.OUT_OF_RANGE
     # Precedence: flying into the scan-point leaf makes it VISITED; the scan flag stays.
     state, n_new = update(
-        state, jnp.array([12.0, 4.0, 4.0]), dirs, jnp.array([1.0, 1.0]), jnp.array([False, False]),
-        0.5, cfg,
-    )  # fmt: skip
+        state,
+        jnp.array([12.0, 4.0, 4.0]),
+        dirs,
+        jnp.array([1.0, 1.0]),
+        jnp.array([False, False]),
+        0.5,
+        cfg,
+    )
     assert int(n_new) == 0
     assert int(state.leaf[1, 0, 0]) == oc.VISITED and bool(state.scan[1, 0, 0])
     assert int(oc.leaves_visited(state)) == 2 and int(oc.scan_leaves(state)) == 1
@@ -311,9 +324,10 @@ def test_vmap_matches_per_env_and_compiles_once():
         np.testing.assert_array_equal(np.asarray(states.hits[e]), np.asarray(s.hits))
         assert int(k[e]) == int(ke) == 0  # second identical update finds nothing new
         np.testing.assert_allclose(
-            np.asarray(ob[e]), np.asarray(obs(s, pos[e], jnp.float32(0.7))),
+            np.asarray(ob[e]),
+            np.asarray(obs(s, pos[e], jnp.float32(0.7))),
             atol=1e-6,
-        )  # fmt: skip
+        )
 
 
 def test_config_validation_and_for_scene():

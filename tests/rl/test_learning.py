@@ -152,12 +152,17 @@ def learning_experiment(seeds=SEEDS, env=None, log=print) -> dict:
     t_eval = time.perf_counter() - t0
     per_ep = vox / np.maximum(eps, 1.0)
     out = dict(
-        seeds=list(seeds), learned=per_ep[:n].round(1).tolist(),
-        control=per_ep[n : 2 * n].round(1).tolist(), random=per_ep[2 * n :].round(1).tolist(),
-        episodes=eps.tolist(), curve_learned=curves[:n].round(1).tolist(),
-        curve_control=curves[n:].round(1).tolist(), compile_s=round(t_compile, 1),
-        train_s=round(t_train, 1), eval_s=round(t_eval, 1),
-    )  # fmt: skip
+        seeds=list(seeds),
+        learned=per_ep[:n].round(1).tolist(),
+        control=per_ep[n : 2 * n].round(1).tolist(),
+        random=per_ep[2 * n :].round(1).tolist(),
+        episodes=eps.tolist(),
+        curve_learned=curves[:n].round(1).tolist(),
+        curve_control=curves[n:].round(1).tolist(),
+        compile_s=round(t_compile, 1),
+        train_s=round(t_train, 1),
+        eval_s=round(t_eval, 1),
+    )
     log(out)
     return out
 

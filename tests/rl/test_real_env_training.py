@@ -19,12 +19,32 @@ from octovox_jax.rl.checkpoint import list_checkpoints
 
 UPDATES = 4
 ARGV = [
-    "--agent", "explorer-entropy-8", "--scene", "island-small",
-    "--env-override", "num_layouts=4", "--env-override", "max_steps=6",
-    "--num-envs", "4", "--rollout-length", "8", "--minibatch-size", "16", "--num-epochs", "2",
-    "--hidden-units", "16", "--num-layers", "1", "--icm-encoding-size", "16",
-    "--total-steps", str(4 * 8 * UPDATES), "--no-tensorboard",
-]  # fmt: skip
+    "--agent",
+    "explorer-entropy-8",
+    "--scene",
+    "island-small",
+    "--env-override",
+    "num_layouts=4",
+    "--env-override",
+    "max_steps=6",
+    "--num-envs",
+    "4",
+    "--rollout-length",
+    "8",
+    "--minibatch-size",
+    "16",
+    "--num-epochs",
+    "2",
+    "--hidden-units",
+    "16",
+    "--num-layers",
+    "1",
+    "--icm-encoding-size",
+    "16",
+    "--total-steps",
+    str(4 * 8 * UPDATES),
+    "--no-tensorboard",
+]
 
 
 def final_arrays(run) -> list[np.ndarray]:
@@ -49,8 +69,9 @@ def test_stopped_and_resumed_run_equals_the_uninterrupted_one_bitwise(tmp_path):
     rows = [json.loads(x) for x in (part / "metrics.jsonl").read_text().splitlines()]
     assert [r["update"] for r in rows] == list(range(1, UPDATES + 1))
     full_rows = [json.loads(x) for x in (full / "metrics.jsonl").read_text().splitlines()]
-    assert rows == [{**r, "time/steps_per_s": rows[i]["time/steps_per_s"]}
-                    for i, r in enumerate(full_rows)]  # fmt: skip
+    assert rows == [
+        {**r, "time/steps_per_s": rows[i]["time/steps_per_s"]} for i, r in enumerate(full_rows)
+    ]
 
     # The console line carries the in-depth metrics of the episodes finished in each update.
     progress = [x for x in lines if x.startswith("update ")]

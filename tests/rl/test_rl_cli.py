@@ -46,9 +46,7 @@ def test_env_overrides_parse_json_values():
         env_overrides(parse_args(["--env-override", "oops"]))
     # --reward-profile is passed to the env; it must not contradict an override.
     assert env_overrides(parse_args([]))["reward_profile"] == "thesis"
-    assert env_overrides(parse_args(["--reward-profile", "unity"])) == {
-        "reward_profile": "unity"
-    }
+    assert env_overrides(parse_args(["--reward-profile", "unity"])) == {"reward_profile": "unity"}
     with pytest.raises(ValueError, match="contradicts"):
         env_overrides(
             parse_args(["--reward-profile", "thesis", "--env-override", "reward_profile=unity"])
@@ -74,10 +72,14 @@ def test_metric_rows_drop_episode_means_without_episodes():
 
 def test_console_shows_the_chunks_episodes_or_the_last_ones():
     shown = {}
-    seed0 = [{"episode/count": 1.0, "episode/return": 1.0, "losses/value": 3.0},
-             {"episode/count": 3.0, "episode/return": 3.0, "losses/value": 2.0}]  # fmt: skip
-    seed1 = [{"episode/count": 0.0, "losses/value": 1.0},
-             {"episode/count": 2.0, "episode/return": 5.0, "losses/value": 0.0}]  # fmt: skip
+    seed0 = [
+        {"episode/count": 1.0, "episode/return": 1.0, "losses/value": 3.0},
+        {"episode/count": 3.0, "episode/return": 3.0, "losses/value": 2.0},
+    ]
+    seed1 = [
+        {"episode/count": 0.0, "losses/value": 1.0},
+        {"episode/count": 2.0, "episode/return": 5.0, "losses/value": 0.0},
+    ]
     row = loop.display_row([seed0, seed1], shown)
     # Count-weighted over the chunk per seed (2.5 and 5), then the mean over seeds; the newest
     # update's other metrics.

@@ -35,9 +35,14 @@ def test_squashed_gaussian_log_prob_is_the_change_of_variables():
 def small():
     env = PointMassEnv()
     cfg = SACConfig(
-        num_envs=8, rollout_length=4, buffer_size=256, batch_size=16, steps_per_update=8.0,
-        total_steps=8 * 4 * 30, network=NetworkConfig(16, 1),
-    )  # fmt: skip
+        num_envs=8,
+        rollout_length=4,
+        buffer_size=256,
+        batch_size=16,
+        steps_per_update=8.0,
+        total_steps=8 * 4 * 30,
+        network=NetworkConfig(16, 1),
+    )
     trainer = SACTrainer(env, cfg)
     runner, _ = trainer.step_fn(trainer.init_fn(jax.random.PRNGKey(0)), SACHParams())
     return trainer, runner
@@ -98,20 +103,31 @@ def test_target_value_network_is_soft_updated(small):
     )
     assert float(m["sac/learning"]) == 1.0  # 4 slots x 8 envs >= a batch of 16
     leaves = jax.tree_util.tree_leaves
-    for t_new, t_old, v in zip(leaves(new.target_value), leaves(runner.target_value),
-                               leaves(new.params["value"]), strict=True):  # fmt: skip
+    for t_new, t_old, v in zip(
+        leaves(new.target_value),
+        leaves(runner.target_value),
+        leaves(new.params["value"]),
+        strict=True,
+    ):
         want = 0.75 * np.asarray(t_old) + 0.25 * np.asarray(v)
         np.testing.assert_allclose(np.asarray(t_new), want, rtol=1e-6, atol=1e-7)
-    assert not np.allclose(np.asarray(new.params["value"]["v"]["kernel"]),
-                           np.asarray(runner.params["value"]["v"]["kernel"]))  # fmt: skip
+    assert not np.allclose(
+        np.asarray(new.params["value"]["v"]["kernel"]),
+        np.asarray(runner.params["value"]["v"]["kernel"]),
+    )
 
 
 def test_sac_learns_the_toy_env():
     env = PointMassEnv()
     cfg = SACConfig(
-        num_envs=16, rollout_length=8, buffer_size=4096, batch_size=64, steps_per_update=2.0,
-        total_steps=16 * 8 * 20, network=NetworkConfig(64, 2),
-    )  # fmt: skip
+        num_envs=16,
+        rollout_length=8,
+        buffer_size=4096,
+        batch_size=64,
+        steps_per_update=2.0,
+        total_steps=16 * 8 * 20,
+        network=NetworkConfig(64, 2),
+    )
     # The toy's rewards are ~0.1 per step: ML-Agents' alpha of 0.5 would drown them (SAC's
     # reward-scale sensitivity), so the run starts from a small one.
     _, m = SACTrainer(env, cfg).train_fn(
@@ -125,10 +141,24 @@ def test_sac_learns_the_toy_env():
 
 
 SAC_ARGV = [
-    "--agent", f"{cli.TOY_AGENT}-sac", "--num-envs", "8", "--rollout-length", "4",
-    "--hidden-units", "16", "--num-layers", "1", "--sac-batch-size", "16",
-    "--steps-per-update", "8", "--total-steps", str(8 * 4 * 4), "--no-tensorboard",
-]  # fmt: skip
+    "--agent",
+    f"{cli.TOY_AGENT}-sac",
+    "--num-envs",
+    "8",
+    "--rollout-length",
+    "4",
+    "--hidden-units",
+    "16",
+    "--num-layers",
+    "1",
+    "--sac-batch-size",
+    "16",
+    "--steps-per-update",
+    "8",
+    "--total-steps",
+    str(8 * 4 * 4),
+    "--no-tensorboard",
+]
 
 
 def test_sac_through_the_command_line_stops_and_resumes_bitwise(tmp_path):

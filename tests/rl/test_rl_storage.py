@@ -53,8 +53,14 @@ def test_bfloat16_and_float32_storage():
 def test_the_behaviour_policy_acts_on_the_stored_grid():
     """The log-probs recorded in the rollout are the learner's on the stored observations."""
     env = PointMassEnv(PointMassConfig(grid=True))
-    cfg = PPOConfig(num_envs=4, rollout_length=3, minibatch_size=12, num_epochs=1,
-                    total_steps=12, network=NetworkConfig(8, 1))  # fmt: skip
+    cfg = PPOConfig(
+        num_envs=4,
+        rollout_length=3,
+        minibatch_size=12,
+        num_epochs=1,
+        total_steps=12,
+        network=NetworkConfig(8, 1),
+    )
     trainer = PPOTrainer(env, cfg)
     runner = trainer.init_fn(jax.random.PRNGKey(0))
     _, ro, _ = jax.jit(trainer._rollout)(runner.params, runner.env_state, jax.random.PRNGKey(1))
@@ -69,8 +75,14 @@ def test_the_behaviour_policy_acts_on_the_stored_grid():
 
 def test_truncations_bootstrap_from_the_final_observation_when_the_env_gives_it():
     base = PointMassConfig(max_steps=3, reach_radius=0.0)  # every episode is truncated at 3
-    cfg = PPOConfig(num_envs=4, rollout_length=7, minibatch_size=28, num_epochs=1,
-                    total_steps=28, network=NetworkConfig(8, 1))  # fmt: skip
+    cfg = PPOConfig(
+        num_envs=4,
+        rollout_length=7,
+        minibatch_size=28,
+        num_epochs=1,
+        total_steps=28,
+        network=NetworkConfig(8, 1),
+    )
     key = jax.random.PRNGKey(2)
     outs = {}
     for final in (False, True):
@@ -89,8 +101,9 @@ def test_truncations_bootstrap_from_the_final_observation_when_the_env_gives_it(
     for t in range(7):
         state = env.step(state, jnp.clip(ro.actions[t], -3, 3) / 3)
         finals.append(trainer.ac.value(runner.params, state.info["final_obs"]))
-    np.testing.assert_allclose(np.asarray(ro.final_values), np.asarray(jnp.stack(finals)),
-                               rtol=1e-5, atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(ro.final_values), np.asarray(jnp.stack(finals)), rtol=1e-5, atol=1e-6
+    )
     # ... and it differs from the stand-in V(s_{T-1}) that GAE uses without it.
     last_obs = decode_obs(jax.tree_util.tree_map(lambda x: x[-1], ro.obs))
     last = trainer.ac.value(runner.params, last_obs)[:, 0]

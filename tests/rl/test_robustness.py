@@ -43,8 +43,14 @@ def bitwise_equal(a: list[np.ndarray], b: list[np.ndarray]) -> bool:
 def start_and_wait(out: Path, updates: int, *extra: str) -> subprocess.Popen:
     """``train.py`` of the toy run in a subprocess, once it has logged ``updates`` updates."""
     argv = toy_argv(out, BIG, "--checkpoint-every", "100000", "--no-tensorboard", *extra)
-    proc = subprocess.Popen([sys.executable, str(ROOT / "train.py"), *argv], cwd=ROOT, env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "train.py"), *argv],
+        cwd=ROOT,
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
     log = out / "metrics.jsonl"
     while not (log.is_file() and len(log.read_text().splitlines()) >= updates):
@@ -72,16 +78,30 @@ def test_sigterm_checkpoints_and_resume_alone_matches_the_uninterrupted_run(tmp_
     assert [r["update"] for r in rows] == list(range(1, stopped + 1))
     # `--out RUN --resume` alone: every argument comes from the run's config.json.
     lines = []
-    assert train.main(["--out", str(out), "--resume", "--stop-after-updates", "2"],
-                    log=lines.append) == 0  # fmt: skip
+    assert (
+        train.main(["--out", str(out), "--resume", "--stop-after-updates", "2"], log=lines.append)
+        == 0
+    )
     assert any(x.startswith("resumed") and f"at update {stopped}" in x for x in lines)
     assert any("--stop-after-updates none -> 2" in x for x in lines)
     config = json.loads((out / "config.json").read_text())
     assert config["args"]["total_steps"] == 16 * 8 * BIG  # not the 30M default
     # The same budget, uninterrupted, stopped at the same update: bitwise the same state.
     full = tmp_path / "full"
-    assert train.main(toy_argv(full, BIG, "--no-tensorboard", "--checkpoint-every", "100000",
-                             "--stop-after-updates", str(stopped + 2))) == 0  # fmt: skip
+    assert (
+        train.main(
+            toy_argv(
+                full,
+                BIG,
+                "--no-tensorboard",
+                "--checkpoint-every",
+                "100000",
+                "--stop-after-updates",
+                str(stopped + 2),
+            )
+        )
+        == 0
+    )
     assert bitwise_equal(states(out, stopped + 2), states(full, stopped + 2))
 
 
@@ -101,8 +121,10 @@ def test_a_run_killed_before_its_first_checkpoint_starts_over(tmp_path, capsys):
     line = one_line_error(capsys, toy_argv(out, BIG))
     assert "holds a run without a checkpoint" in line and "--resume to start it over" in line
     lines = []
-    assert train.main(["--out", str(out), "--resume", "--stop-after-updates", "2"],
-                    log=lines.append) == 0  # fmt: skip
+    assert (
+        train.main(["--out", str(out), "--resume", "--stop-after-updates", "2"], log=lines.append)
+        == 0
+    )
     said = "\n".join(lines)
     assert "has no checkpoint yet: starting it over from update 0" in said
     assert "without closing (killed?)" in said and "removed 1 unfinished checkpoint" in said
@@ -115,9 +137,14 @@ def test_a_run_killed_before_its_first_checkpoint_starts_over(tmp_path, capsys):
 
 
 def test_ctrl_c_while_importing_is_one_line(tmp_path):
-    proc = subprocess.Popen([sys.executable, str(ROOT / "train.py"), "--out", str(tmp_path / "r")],
-                            cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "train.py"), "--out", str(tmp_path / "r")],
+        cwd=ROOT,
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         # Past the interpreter's own start-up (site hooks run before train.py's first line),
         # well before jax and the env have loaded.
@@ -139,8 +166,11 @@ def tmpfs(path: Path, size: str, *options: str):
     path.mkdir(parents=True, exist_ok=True)
     opts = ",".join([f"size={size}", *options])
     try:
-        done = subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(path)],
-                              capture_output=True, timeout=10)  # fmt: skip
+        done = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(path)],
+            capture_output=True,
+            timeout=10,
+        )
     except (OSError, subprocess.SubprocessError):
         done = None
     if done is None or done.returncode != 0:
@@ -303,6 +333,7 @@ def test_an_action_of_the_wrong_shape_is_one_clear_error(shape):
     with pytest.raises(ValueError) as e:
         api_env().step(None, jnp.zeros(shape))  # checked before the state is read
     message = str(e.value)
-    assert message.startswith(f"action must have shape (4,) (forward, lateral, vertical, yaw in "
-                              f"[-1, 1]), got {shape}")  # fmt: skip
+    assert message.startswith(
+        f"action must have shape (4,) (forward, lateral, vertical, yaw in [-1, 1]), got {shape}"
+    )
     assert ("jax.vmap(env.step)" in message) == (len(shape) > 1)

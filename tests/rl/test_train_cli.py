@@ -26,10 +26,26 @@ SAMPLES = 16 * 8  # envs x rollout of the toy runs below: env steps per update
 
 def toy_argv(out: Path, updates: int = 4, *extra: str) -> list[str]:
     return [
-        "--agent", train.TOY_AGENT, "--num-envs", "16", "--rollout-length", "8",
-        "--minibatch-size", "64", "--num-epochs", "2", "--hidden-units", "16",
-        "--num-layers", "1", "--total-steps", str(SAMPLES * updates), "--out", str(out), *extra,
-    ]  # fmt: skip
+        "--agent",
+        train.TOY_AGENT,
+        "--num-envs",
+        "16",
+        "--rollout-length",
+        "8",
+        "--minibatch-size",
+        "64",
+        "--num-epochs",
+        "2",
+        "--hidden-units",
+        "16",
+        "--num-layers",
+        "1",
+        "--total-steps",
+        str(SAMPLES * updates),
+        "--out",
+        str(out),
+        *extra,
+    ]
 
 
 def sha(path: Path) -> str:
@@ -143,8 +159,10 @@ def test_run_directory_has_config_logs_and_checkpoints(finished_run):
     assert any(x.startswith("compiled: init") for x in lines)
     progress_lines = [x for x in lines if x.startswith("update ")]
     assert len(progress_lines) == 4
-    assert all("steps/s" in x and "ETA" in x and "steps 512/512" in progress_lines[-1]
-               for x in progress_lines)  # fmt: skip
+    assert all(
+        "steps/s" in x and "ETA" in x and "steps 512/512" in progress_lines[-1]
+        for x in progress_lines
+    )
 
 
 def test_existing_run_is_never_overwritten(capsys, finished_run, tmp_path):
@@ -215,8 +233,12 @@ def test_resume_with_a_larger_budget_extends_the_run_and_its_schedule(finished_r
 def test_seeds_train_in_one_program_with_a_run_dir_each(tmp_path):
     full, part = tmp_path / "full", tmp_path / "part"
     assert train.main(toy_argv(full, 4, "--num-seeds", "2", "--seed", "3")) == 0
-    assert train.main(toy_argv(part, 4, "--num-seeds", "2", "--seed", "3",
-                             "--stop-after-updates", "2")) == 0  # fmt: skip
+    assert (
+        train.main(
+            toy_argv(part, 4, "--num-seeds", "2", "--seed", "3", "--stop-after-updates", "2")
+        )
+        == 0
+    )
     assert train.main(toy_argv(part, 4, "--num-seeds", "2", "--seed", "3", "--resume")) == 0
     assert sorted(p.name for p in full.iterdir()) == ["seed-3", "seed-4"]
     states = {}
@@ -263,9 +285,13 @@ def test_ctrl_c_writes_a_checkpoint_and_the_run_resumes(tmp_path):
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     argv = toy_argv(out, 100_000, "--checkpoint-every", "100000", "--no-tensorboard")
     proc = subprocess.Popen(
-        [sys.executable, str(ROOT / "train.py"), *argv], cwd=ROOT, env=env,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        [sys.executable, str(ROOT / "train.py"), *argv],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 240
         log = out / "metrics.jsonl"
@@ -289,8 +315,16 @@ def test_ctrl_c_writes_a_checkpoint_and_the_run_resumes(tmp_path):
     assert ckpt.name == f"ckpt-{updates[-1]:010d}" and updates == list(range(1, updates[-1] + 1))
     assert json.loads((out / "progress.json").read_text())["status"] == "interrupted"
     lines = []
-    argv = toy_argv(out, 100_000, "--checkpoint-every", "100000", "--no-tensorboard", "--resume",
-                    "--stop-after-updates", "1")  # fmt: skip
+    argv = toy_argv(
+        out,
+        100_000,
+        "--checkpoint-every",
+        "100000",
+        "--no-tensorboard",
+        "--resume",
+        "--stop-after-updates",
+        "1",
+    )
     assert train.main(argv, log=lines.append) == 0
     assert any(f"at update {updates[-1]}" in x for x in lines)
     assert list_checkpoints(out)[-1].name == f"ckpt-{updates[-1] + 1:010d}"

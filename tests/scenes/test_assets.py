@@ -6,9 +6,27 @@ import pytest
 from octovox_jax.scenes import assets
 from octovox_jax.scenes.bank import VOC_CLASSES
 
-REQUIRED = ["stone-1", "stone-2", "stone-3", "stone-4", "tree", "bus", "car", "house", "cow",
-            "bicycle", "person", "barrel", "chair", "bottle", "pottedplant", "horse", "sheep",
-            "fantasy-tree", "mushroom"]  # fmt: skip
+REQUIRED = [
+    "stone-1",
+    "stone-2",
+    "stone-3",
+    "stone-4",
+    "tree",
+    "bus",
+    "car",
+    "house",
+    "cow",
+    "bicycle",
+    "person",
+    "barrel",
+    "chair",
+    "bottle",
+    "pottedplant",
+    "horse",
+    "sheep",
+    "fantasy-tree",
+    "mushroom",
+]
 
 
 def test_manifest_lists_every_asset_with_files_and_classes():

@@ -264,8 +264,9 @@ def test_modes_darpa_obj_and_env():
     assert np.all(np.asarray(env.asset_grid) == -1)
 
 
-@pytest.mark.parametrize("scene", ["island-large", "stable", "forest-accident", "city-fire",
-                                   "dreamscape"])  # fmt: skip
+@pytest.mark.parametrize(
+    "scene", ["island-large", "stable", "forest-accident", "city-fire", "dreamscape"]
+)
 def test_every_scene_builds(scene):
     desc = descriptor.load_scene(scene)
     bank = build_bank(scene, num_layouts=2, seed=0, use_cache=False)
@@ -328,9 +329,12 @@ def test_respawn_descriptor_rules_and_cache_key():
         "objects": {"assets": ["car"], "count": 1},
         "spawn": {"region": [[10, 10], [20, 20]]},
     }
-    for rs, msg in (({"on": True}, "reserve >= 1"), ({"reserve": 2}, "must be 0 when"),
-                    ({"on": True, "reserve": 2, "min_distance": -1}, ">= 0"),
-                    ({"on": True, "reserve": 2, "delay": 1}, "unknown keys")):  # fmt: skip
+    for rs, msg in (
+        ({"on": True}, "reserve >= 1"),
+        ({"reserve": 2}, "must be 0 when"),
+        ({"on": True, "reserve": 2, "min_distance": -1}, ">= 0"),
+        ({"on": True, "reserve": 2, "delay": 1}, "unknown keys"),
+    ):
         with pytest.raises(ValueError, match=msg):
             descriptor.parse_descriptor({**data, "respawn": rs})
     ok = descriptor.parse_descriptor({**data, "respawn": {"on": True, "reserve": 2}})

@@ -9,8 +9,16 @@ import pytest
 from octovox_jax.scenes import assets, descriptor
 from octovox_jax.scenes.builder import build_bank
 
-ALL = ["city-fire", "darpa-env", "darpa-obj", "dreamscape", "forest-accident", "island-large",
-       "island-small", "stable"]  # fmt: skip
+ALL = [
+    "city-fire",
+    "darpa-env",
+    "darpa-obj",
+    "dreamscape",
+    "forest-accident",
+    "island-large",
+    "island-small",
+    "stable",
+]
 
 
 def test_every_scene_exists_and_loads():

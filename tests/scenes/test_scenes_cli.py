@@ -15,8 +15,10 @@ def test_list(capsys):
 
 def test_show_writes_a_png(tmp_path):
     out = tmp_path / "map.png"
-    assert main(["show", "island-small", "--num-layouts", "2", "--layout", "1", "--out",
-                 str(out)]) == 0  # fmt: skip
+    assert (
+        main(["show", "island-small", "--num-layouts", "2", "--layout", "1", "--out", str(out)])
+        == 0
+    )
     img = np.asarray(Image.open(out))
     assert img.shape[0] > 400 and img.shape[1] > 400
     assert len(np.unique(img.reshape(-1, img.shape[-1]), axis=0)) > 20  # not a blank canvas

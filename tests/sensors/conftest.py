@@ -14,9 +14,13 @@ from octovox_jax.sensors.testing import make_synthetic_bank
 def synth():
     """(numpy bank, device bank, accel) of a 32 x 32 x 16 m scene: walls, 8 stones, 3 objects."""
     bank = make_synthetic_bank(
-        grid_shape=(32, 32, 16), num_layouts=3, num_stones=8, num_objects=3, sensor_radius=8.0,
+        grid_shape=(32, 32, 16),
+        num_layouts=3,
+        num_stones=8,
+        num_objects=3,
+        sensor_radius=8.0,
         seed=3,
-    )  # fmt: skip
+    )
     return bank, jax.tree.map(jnp.asarray, bank), build_ray_accel(bank)
 
 

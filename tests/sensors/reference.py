@@ -103,9 +103,13 @@ def trimesh_scene(
         yaw = float(bank.obj_yaw[layout, k])
         cs, sn = np.cos(yaw), np.sin(yaw)
         world = np.stack(
-            [cs * local[..., 0] - sn * local[..., 1], sn * local[..., 0] + cs * local[..., 1],
-             local[..., 2]], -1,
-        ) + np.asarray(bank.obj_pos[layout, k])  # fmt: skip
+            [
+                cs * local[..., 0] - sn * local[..., 1],
+                sn * local[..., 0] + cs * local[..., 1],
+                local[..., 2],
+            ],
+            -1,
+        ) + np.asarray(bank.obj_pos[layout, k])
         t = _triangles(world)
         v = np.tile(grid[tuple(cells.T)], 2)
         _add(tris, codes, objs, voxs, t, np.full(len(t), OBJECT0 + k), np.full(len(t), k), v)
@@ -133,9 +137,11 @@ def trimesh_cast(scene, origin: np.ndarray, dirs: np.ndarray, max_dist: float):
     inter, codes, objs, voxs = scene
     n = len(dirs)
     tri, ray, loc = inter.intersects_id(
-        np.repeat(origin[None].astype(np.float64), n, 0), dirs.astype(np.float64),
-        multiple_hits=False, return_locations=True,
-    )  # fmt: skip
+        np.repeat(origin[None].astype(np.float64), n, 0),
+        dirs.astype(np.float64),
+        multiple_hits=False,
+        return_locations=True,
+    )
     dist = np.full(n, np.inf)
     dist[ray] = np.linalg.norm(loc - origin[None], axis=1)
     code = np.zeros(n, int)
@@ -193,8 +199,12 @@ def first_hits_bruteforce(bank: SceneBank, layout: int, origin, dirs, length, ac
         rel = origin - np.asarray(bank.obj_pos[layout, k], np.float64)
         o_l = np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1], rel[2]])
         o_g = (o_l - np.asarray(bank.asset_origin[a], np.float64)) / pitch
-        d_g = np.stack([c * dirs[:, 0] + s * dirs[:, 1], -s * dirs[:, 0] + c * dirs[:, 1],
-                        dirs[:, 2]], -1) / pitch  # fmt: skip
+        d_g = (
+            np.stack(
+                [c * dirs[:, 0] + s * dirs[:, 1], -s * dirs[:, 0] + c * dirs[:, 1], dirs[:, 2]], -1
+            )
+            / pitch
+        )
         t_in, t_out = _slab_np(o_g[None, None], d_g[:, None], vc[None], vc[None] + 1.0)
         ok = (t_in <= t_out) & (t_out >= 0)
         t_k = np.where(ok, np.maximum(t_in, 0), np.inf)

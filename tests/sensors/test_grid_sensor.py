@@ -118,8 +118,12 @@ def test_smallcam_sees_only_forward(synth):
     # The camera's 10 columns are the panorama's columns 25..34 (lon -27 .. +27 degrees).
     np.testing.assert_allclose(np.asarray(cam.grid), np.asarray(pano.grid)[:, :, 25:35], atol=1e-6)
     # Facing away from the object it was looking at, the camera loses it; the panorama does not.
-    k = np.array([np.bincount(np.asarray(pano.obj)[e][np.asarray(pano.obj)[e] >= 0]).argmax()
-                  for e in range(3)])  # fmt: skip
+    k = np.array(
+        [
+            np.bincount(np.asarray(pano.obj)[e][np.asarray(pano.obj)[e] >= 0]).argmax()
+            for e in range(3)
+        ]
+    )
     back = yaw + np.pi
     pano_b = _read(bank, accel, PANO)(lay, pos, back, none, act)
     cam_b = _read(bank, accel, small)(lay, pos, back, none, act)
@@ -163,8 +167,9 @@ def test_projected_sampling_adds_objects_without_changing_ray_hits(synth):
     # The voxel distance: that voxel's centre, within range.
     e, i, j = np.nonzero(gained)
     vp = bank_np.vox_pos[lay[e], p_obj[e, i, j], np.asarray(proj.vox)[e, i, j]]
-    np.testing.assert_allclose(np.linalg.norm(vp - pos[e], axis=1),
-                               np.asarray(proj.dist)[e, i, j], rtol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        np.linalg.norm(vp - pos[e], axis=1), np.asarray(proj.dist)[e, i, j], rtol=1e-5
+    )
 
 
 def test_bad_sampling_is_a_clear_error():

@@ -49,8 +49,9 @@ def _poses(bank, num, seed):
         k = rng.choice(np.flatnonzero(cls[lay] >= 0))
         centre = bank.vox_pos[lay, k][bank.vox_valid[lay, k]].mean(0)
         ang, r = rng.uniform(-np.pi, np.pi), rng.uniform(4.0, 16.0)
-        p = np.array([centre[0] + r * np.cos(ang), centre[1] + r * np.sin(ang),
-                      rng.uniform(1.5, 6.0)])  # fmt: skip
+        p = np.array(
+            [centre[0] + r * np.cos(ang), centre[1] + r * np.sin(ang), rng.uniform(1.5, 6.0)]
+        )
         c = np.floor(p / bank.info.pitch).astype(int)
         if np.any(c < 1) or np.any(c >= size / bank.info.pitch - 1):
             continue
@@ -83,8 +84,9 @@ def _oracle(bank, tris, labels, voxs, lay, pos, yaw, cfg, radius):
     """
     body = cfg.body_dirs().astype(np.float64)
     c, s = np.cos(yaw), np.sin(yaw)
-    centres = np.stack([c * body[:, 0] - s * body[:, 1], s * body[:, 0] + c * body[:, 1],
-                        body[:, 2]], -1)  # fmt: skip
+    centres = np.stack(
+        [c * body[:, 0] - s * body[:, 1], s * body[:, 0] + c * body[:, 1], body[:, 2]], -1
+    )
     # The ground is met analytically: its two scene-sized triangles would stretch trimesh's
     # candidate boxes over the whole scene.
     flat = np.all(np.abs(tris[:, :, 2]) < 1e-9, axis=1) & (np.ptp(tris[:, :, 0], axis=1) > 2)
@@ -118,7 +120,7 @@ def _oracle(bank, tris, labels, voxs, lay, pos, yaw, cfg, radius):
         dirs = _fine_dirs(cfg, cells, yaw)
         tri, ray, loc = RayMeshIntersector(mesh).intersects_id(
             np.repeat(pos[None], len(dirs), 0), dirs, multiple_hits=False, return_locations=True
-        )  # fmt: skip
+        )
         t_hit = np.linalg.norm(loc - pos, axis=1)
         with np.errstate(divide="ignore"):
             t_ground = np.where(dirs[ray, 2] < 0, -pos[2] / dirs[ray, 2], np.inf)
@@ -151,8 +153,15 @@ def views(scene):
         if la not in full:
             inter, _, objs, voxs = trimesh_scene(host, la, np.ones(host.obj_class.shape[1], bool))
             full[la] = (inter.mesh.triangles.copy(), objs, voxs)
-        seen = _oracle(host, *full[la], la, pos[e].astype(np.float64), float(yaw[e]), PROJ,
-                       float(host.info.sensor_radius))  # fmt: skip
+        seen = _oracle(
+            host,
+            *full[la],
+            la,
+            pos[e].astype(np.float64),
+            float(yaw[e]),
+            PROJ,
+            float(host.info.sensor_radius),
+        )
         for k, (n_fine, d, hit) in seen.items():
             band = next((i for i, (lo, hi) in enumerate(BANDS) if lo <= d < hi), None)
             if band is not None:
@@ -173,9 +182,11 @@ def test_projected_grid_registers_what_a_fine_oracle_sees(scene, views):
     for b, (lo, hi) in enumerate(BANDS):
         for c in np.unique(cls[band == b]):
             m = (band == b) & (cls == c)
-            print(f"  {lo:4.0f}-{hi:2.0f} m class {c:2d}: n={m.sum():3d} oracle "
-                  f"{oracle[m].mean():.2f} projected {proj[m].mean():.2f} "
-                  f"centre {centre[m].mean():.2f}")  # fmt: skip
+            print(
+                f"  {lo:4.0f}-{hi:2.0f} m class {c:2d}: n={m.sum():3d} oracle "
+                f"{oracle[m].mean():.2f} projected {proj[m].mean():.2f} "
+                f"centre {centre[m].mean():.2f}"
+            )
     agree_p, agree_c = np.mean(proj == oracle), np.mean(centre == oracle)
     print(
         f"agreement projected {agree_p:.3f} centre {agree_c:.3f}; missed (oracle >= 3 rays): "

@@ -126,9 +126,15 @@ def test_occluded_object_rays_stop_at_the_stone(synth):
                 d = dirs / np.linalg.norm(dirs)
                 two = np.stack([d, -d]).astype(np.float32)  # the [2]-ray shape of the faces test
                 hit = _cast(
-                    bank, accel, lay, back.astype(np.float32), two, 30.0, np.ones(3, bool),
+                    bank,
+                    accel,
+                    lay,
+                    back.astype(np.float32),
+                    two,
+                    30.0,
+                    np.ones(3, bool),
                     cfg=EXACT,
-                )  # fmt: skip
+                )
                 scene = trimesh_scene(bank_np, lay, np.ones(3, bool))
                 ref = trimesh_cast(scene, back, d[None], 30.0)
                 assert int(hit.code[0]) == ref[1][0]

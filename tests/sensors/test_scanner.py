@@ -212,17 +212,30 @@ def test_scanner_volumes():
     pos = jnp.array([10.0, 10.0, 2.0])
     yaw = jnp.float32(np.pi / 2)  # facing +y
     pts = jnp.array(
-        [[10.0, 13.0, 2.0], [10.0, 15.9, 2.0], [10.0, 16.1, 2.0], [10.0, 7.0, 2.0],
-         [12.9, 13.0, 2.0], [10.0, 13.0, 4.9], [10.0, 13.0, 5.1]]
-    )  # fmt: skip
+        [
+            [10.0, 13.0, 2.0],
+            [10.0, 15.9, 2.0],
+            [10.0, 16.1, 2.0],
+            [10.0, 7.0, 2.0],
+            [12.9, 13.0, 2.0],
+            [10.0, 13.0, 4.9],
+            [10.0, 13.0, 5.1],
+        ]
+    )
     np.testing.assert_array_equal(
         np.asarray(in_volume(pts, pos, yaw, ScannerConfig())), [1, 1, 0, 0, 1, 1, 0]
     )
     big = ScannerConfig(variant="bigscanner", big_range=6.0, big_half_lat=30.0)
     pts = jnp.array(
-        [[10.0, 7.0, 2.0], [15.9, 10.0, 2.0], [16.1, 10.0, 2.0], [13.0, 10.0, 3.7],
-         [13.0, 10.0, 3.8], [7.0, 10.0, 0.3]]
-    )  # fmt: skip
+        [
+            [10.0, 7.0, 2.0],
+            [15.9, 10.0, 2.0],
+            [16.1, 10.0, 2.0],
+            [13.0, 10.0, 3.7],
+            [13.0, 10.0, 3.8],
+            [7.0, 10.0, 0.3],
+        ]
+    )
     # tan(30 deg) * 3 m = 1.73 m of height at 3 m horizontal distance.
     np.testing.assert_array_equal(np.asarray(in_volume(pts, pos, yaw, big)), [1, 1, 0, 1, 0, 1])
     with pytest.raises(ValueError):

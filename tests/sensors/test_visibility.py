@@ -31,12 +31,11 @@ def setup():
 
 def _oracle_mesh(vox: voxelize.AssetVoxels) -> tuple[trimesh.Trimesh, int]:
     """The shell voxels as cubes plus a large ground square at z = 0 (its 2 faces come last)."""
-    cubes = [trimesh.creation.box(extents=[vox.pitch] * 3).apply_translation(c)
-             for c in vox.points]  # fmt: skip
+    cubes = [trimesh.creation.box(extents=[vox.pitch] * 3).apply_translation(c) for c in vox.points]
     ground = trimesh.Trimesh(
-        vertices=[[-50, -50, 0], [50, -50, 0], [50, 50, 0], [-50, 50, 0]], faces=[[0, 1, 2],
-                                                                                [0, 2, 3]],
-    )  # fmt: skip
+        vertices=[[-50, -50, 0], [50, -50, 0], [50, 50, 0], [-50, 50, 0]],
+        faces=[[0, 1, 2], [0, 2, 3]],
+    )
     mesh = trimesh.util.concatenate(cubes + [ground])
     return mesh, len(mesh.faces) - 2
 
@@ -47,8 +46,9 @@ def _trimesh_seen(mesh, n_obj_faces, pitch, origins, targets) -> np.ndarray:
     rays a second, every triangle is a candidate of an unbounded ray)."""
     d = targets - origins
     dist = np.linalg.norm(d, axis=1)
-    tri, ray, loc = mesh.ray.intersects_id(origins, d / dist[:, None], multiple_hits=False,
-                                           return_locations=True)  # fmt: skip
+    tri, ray, loc = mesh.ray.intersects_id(
+        origins, d / dist[:, None], multiple_hits=False, return_locations=True
+    )
     t = np.linalg.norm(loc - origins[ray], axis=1)
     ok = (tri < n_obj_faces) & (t <= dist[ray] + pitch)
     ok &= np.linalg.norm(loc - targets[ray], axis=1) <= CFG.los_tolerance * pitch
@@ -181,13 +181,25 @@ def test_reachable_poses_collision_free_in_placements(setup):
     def touches(local):
         """bool[n, P]: capsules at local poses touch the object in each placement."""
         c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-        world = np.stack([c * local[None, :, 0] - s * local[None, :, 1] + pos[:, None, 0],
-                          s * local[None, :, 0] + c * local[None, :, 1] + pos[:, None, 1],
-                          np.broadcast_to(local[None, :, 2], (n, len(local)))], -1)  # fmt: skip
+        world = np.stack(
+            [
+                c * local[None, :, 0] - s * local[None, :, 1] + pos[:, None, 0],
+                s * local[None, :, 0] + c * local[None, :, 1] + pos[:, None, 1],
+                np.broadcast_to(local[None, :, 2], (n, len(local))),
+            ],
+            -1,
+        )
 
         def one(layout, p):
-            return capsule_hits(occ, layout, p[None], pitch=1.0, radius=CFG.radius,
-                                half_segment=CFG.half_segment, span=0.0).solid[0]  # fmt: skip
+            return capsule_hits(
+                occ,
+                layout,
+                p[None],
+                pitch=1.0,
+                radius=CFG.radius,
+                half_segment=CFG.half_segment,
+                span=0.0,
+            ).solid[0]
 
         f = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, 0)))
         return np.asarray(f(jnp.arange(n), jnp.asarray(world, jnp.float32)))
