@@ -8,22 +8,8 @@ the bank's occupancy grid): it proves the drone, the sensors, the scanner and th
 together, and it is the scripted baseline of ``eval.py``. It is a pure function of the env's
 state, so it runs batched under ``jit`` like a policy.
 
-Travel: it climbs vertically to a cruise height above every obstacle of the layout, flies level
-to the object and descends next to it. Near its object the drone keeps a horizontal standoff from
-the object's footprint, faces the nearest unscanned voxel and moves round the footprint to the
-azimuth of that voxel, bobbing in height (the scanner has no pitch: side faces are seen level,
-roofs from above). Cars get every third bob cycle as a low, wide pass (their wheel arches are
-only seen from just above the ground, several metres out). Voxels that no reachable pose sees
-start out scanned (``env/visibility.py``), so every object can be completed; an object that takes
-longer than ``timeout`` decisions is left for the next one.
-
-Safety filter: the wanted motion is a world-frame velocity. Before it becomes an action, every
-occupied cell of the occupancy grid near the drone (obstacles, objects, the boundary ring and the
-outside of the grid) bounds the velocity towards it by ``barrier_gain * (clearance - margin)``
-(a control barrier on the exact capsule-to-cell distance, the collision test's own geometry), so
-the drone slows down near things, slides along them and backs off once closer than ``margin``.
-The action is a velocity set-point with a feed-forward on the velocity error (the drone's drag
-lags 0.5 s).
+How it travels, circles an object and keeps clear of obstacles (a control barrier on the
+collision test's own geometry): docs/evaluation.md, "The scripted controller".
 """
 
 from __future__ import annotations
@@ -103,7 +89,7 @@ BARRIERS = 12
 
 
 class ScriptedController:
-    """``action = controller(core)`` for one env (vmap it); see module docstring."""
+    """``action = controller(core)`` for one env (vmap it); docs/evaluation.md describes it."""
 
     def __init__(self, env: OctovoxEnv, config: ControllerConfig = ControllerConfig()):
         self.env = env

@@ -1,42 +1,11 @@
 """Which surface voxels of an asset the scanner can ever see from a pose the drone can reach.
 
-The voxelizer keeps every solid cell that touches the outside, but some sit where no line of sight
-from a reachable pose arrives (under a pot's rim, between a sheep's legs, under a bus): they can
-never be scanned, and "every voxel scanned" would be unreachable. The env marks those as scanned
-at reset and leaves them out of every count.
-
-The rule is the scanner's own test (``sensors/scanner.py``) over a lattice of drone poses, per
-asset, in an otherwise empty world with the ground:
-
-- Visibility: the ray from the drone centre toward the voxel centre, cast by
-  ``sensors.raycast.cast_rays`` with the scanner's ray settings (only the per-call budgets are
-  raised to cover every ray: the scanner spreads its candidates over successive decisions), has its
-  first hit on the object within ``los_tolerance`` voxel pitches of the centre. A ray the caster
-  leaves undecided (``fine_iters`` used up while grazing the object) is not visible, as in the
-  scanner.
-- Reach: the voxel centre lies in the scanner volume for some yaw (yaw is free): for the sphere
-  variant a ball of radius ``diameter / 2`` whose centre is ``ahead`` metres out horizontally, i.e.
-  ``(dh - ahead)^2 + dz^2 <= (diameter / 2)^2`` for horizontal and vertical offsets dh, dz; for
-  the bigscanner, ``dh^2 + dz^2 <= big_range^2`` and ``|dz| <= tan(big_half_lat) dh``.
-- Reachable poses: drone centre at or above ``min_height`` (the capsule's half height: the drone
-  flies above the ground), on a lattice of ``spacing`` metres, its capsule clear of the object in
-  every placement, and connected to the open space around the object. Collisions are tested
-  against world cells of ``world_pitch`` metres that overlap the object's solid (physics/
-  collision.py); where those cells fall depends on the object's position and yaw, so the clearance
-  is the placement-free bound: such a cell lies within sqrt(2) world pitches of the solid
-  horizontally, and in the world layers (z is never rotated and objects stand on z = 0) that the
-  solid overlaps. A pose clear of that is clear in every layout.
-
-Obstacles and other objects are not modelled: this is a property of the asset alone (objects stand
-apart from everything else, so they rarely hide a voxel from every side).
-
-Cost: a lattice of tens of thousands of poses times hundreds of voxels is too many rays for the
-CPU, so poses are taken in rounds of growing size (a fixed shuffle) and each round casts only to
-the voxels not yet seen, within reach. Most voxels are seen in the first rounds; only the hidden
-ones are tested from every pose. The result is the same as casting everything (an OR over poses).
-One compiled kernel serves every asset (all assets sit in one probe bank). Results are cached on
-disk per asset under a key of the asset grid's bytes, origin, pitch, the rule's settings and
-``VISIBILITY_VERSION``.
+Some surface voxels sit where no line of sight from a reachable pose arrives (under a pot's rim,
+between a sheep's legs): the env marks them as scanned at reset and leaves them out of every
+count, so that "every voxel scanned" is reachable. The rule is the scanner's own visibility and
+reach test over a lattice of drone poses per asset (placement-free collision clearance, ground
+only; obstacles are not modelled), cast in rounds that only test the voxels not yet seen. Results
+are cached on disk per asset. docs/sensors.md states the rule in full.
 """
 
 from __future__ import annotations
@@ -162,7 +131,7 @@ def _runs(grid: np.ndarray, origin: np.ndarray, pitch: float, world_pitch: float
 
 def collision_free(poses: np.ndarray, runs: np.ndarray, cfg: VisibilityConfig) -> np.ndarray:
     """Whether upright capsules at ``poses`` (float[P, 3] local) are clear of the object's world
-    cells in every placement (module docstring): per run, the horizontal distance to its square
+    cells in every placement (docs/sensors.md): per run, the horizontal distance to its square
     less sqrt(2) world pitches and the vertical gap to its world layers, against the radius.
 
     Returns:
