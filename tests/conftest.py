@@ -7,7 +7,8 @@ config, and the xdist workers compile the same functions side by side. JAX's per
 reads a stale entry) lets every later compile of a program load it instead. The cache lives
 beside the project's other caches (``$OCTOVOX_CACHE``, default ``~/.cache/octovox_jax``); set
 ``JAX_COMPILATION_CACHE_DIR`` to use another folder, or to an empty string to switch it off.
-The variables are exported, so subprocesses that tests start use the same cache.
+The variables are exported, so subprocesses that tests start use the same cache. The folder is
+not size-bounded (jax needs the ``filelock`` package for that): delete it to reclaim the space.
 """
 
 from __future__ import annotations
@@ -34,5 +35,3 @@ if os.environ["JAX_COMPILATION_CACHE_DIR"]:
         "jax_persistent_cache_min_entry_size_bytes",
         int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]),
     )
-    # Bounded: the least recently used entries go first once the folder passes 2 GB.
-    jax.config.update("jax_compilation_cache_max_size", 2 * 1024**3)
