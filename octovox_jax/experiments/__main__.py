@@ -59,6 +59,14 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="override the rows' seed count (trained together in one program)",
     )
+    r.add_argument(
+        "--seed-slice",
+        default=None,
+        metavar="A:B",
+        help="train and evaluate only the rows' seeds A ... B-1 (after --seeds), into "
+        "<row>.seeds-A-B.json; the row's result is merged once its slices cover every seed "
+        "(for rows longer than one call)",
+    )
     r.add_argument("--episodes", type=int, default=None, help="override the rows' episodes")
     r.add_argument(
         "--total-steps",
@@ -132,6 +140,13 @@ def main(argv: list[str] | None = None) -> int:
             est = runner.estimate_seconds(r, args.results)
             if not done and not math.isnan(est):
                 total += est
+            parts = [] if done else runner.slice_results(r, args.results)
+            if parts:
+                seeds = ", ".join(
+                    f"{p['first_seed']}:{p['first_seed'] + p['seeds']}" for p in parts
+                )
+                print(f"{r.name:34s} missing; seed slices done: {seeds} of {r.seeds} seeds")
+                continue
             when = (
                 "done"
                 if done
@@ -188,11 +203,22 @@ def main(argv: list[str] | None = None) -> int:
             )
             return 2
         changes["darpa"] = tests
+    seed_slice = None
+    if args.seed_slice is not None:
+        try:
+            a, b = (int(x) for x in args.seed_slice.split(":"))
+        except ValueError:
+            print(
+                f"error: --seed-slice must be A:B (two integers), got {args.seed_slice!r}",
+                file=sys.stderr,
+            )
+            return 2
+        seed_slice = (a, b)
     t_start = time.time()
     deadline = None if args.max_minutes is None else t_start + 60 * args.max_minutes
-    for row in selected:
-        if changes:
-            row = dataclasses.replace(
+    if changes:
+        selected = [
+            dataclasses.replace(
                 row,
                 **{
                     k: v
@@ -200,17 +226,37 @@ def main(argv: list[str] | None = None) -> int:
                     if not (k in ("total_steps", "seeds") and row.baseline)
                 },
             )
-        if runner.is_done(row, args.results) and not args.force:
-            print(f"{row.name}: done (result file exists)")
+            for row in selected
+        ]
+    # (full row, what this call runs of it), checked before anything runs.
+    plan = []
+    for row in selected:
+        try:
+            whole = seed_slice is None or row.baseline is not None  # a baseline has no seeds
+            plan.append((row, row if whole else row.seed_slice(*seed_slice)))
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    for full, row in plan:
+        if runner.is_done(full, args.results) and not args.force:
+            print(f"{full.name}: done (result file exists)")
             continue
+        if row is not full:
+            if runner.is_done(row, args.results) and not args.force:
+                print(f"{row.result_name}: done (result file exists)")
+                runner.merge_slices(full, args.results, log=lambda s: print(s, flush=True))
+                continue
         if deadline is not None:
             est = runner.estimate_seconds(row, args.results)
             left = deadline - time.time()
             if not math.isnan(est) and est > left:
-                print(f"{row.name}: not started, needs ~{est / 60:.1f} min, {left / 60:.1f} left")
+                print(
+                    f"{row.result_name}: not started, needs ~{est / 60:.1f} min, "
+                    f"{left / 60:.1f} left"
+                )
                 continue
         print(
-            f"{row.name}: running ({row.agent} on {row.scene}, {row.seeds} seed(s), "
+            f"{row.result_name}: running ({row.agent} on {row.scene}, {row.seeds} seed(s), "
             f"{row.total_steps:,} steps)",
             flush=True,
         )
@@ -224,7 +270,9 @@ def main(argv: list[str] | None = None) -> int:
             eval_reserve_s=args.eval_reserve,
             export_dir=args.export_policies,
         )
-        print(f"{row.name}: {status}", flush=True)
+        print(f"{row.result_name}: {status}", flush=True)
+        if status == "done" and row is not full:
+            runner.merge_slices(full, args.results, log=lambda s: print(s, flush=True))
         if status in ("interrupted", "partial"):
             return 0
     return 0

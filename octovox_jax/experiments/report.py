@@ -78,10 +78,12 @@ PLOT_METRIC = {
 
 
 def load_results(results_dir: str | Path) -> dict[str, dict]:
-    """Every ``<row>.json`` under ``results_dir``, by row name (sorted)."""
+    """Every ``<row>.json`` under ``results_dir``, by row name (sorted). Seed slices
+    (``<row>.seeds-A-B.json``) are parts of a row, shown once merged into ``<row>.json``."""
     out = {}
     for p in sorted(Path(results_dir).glob("*.json")):
-        out[p.stem] = json.loads(p.read_text())
+        if ".seeds-" not in p.stem:
+            out[p.stem] = json.loads(p.read_text())
     return out
 
 

@@ -43,6 +43,11 @@ class Row:
         darpa_episodes: DARPA episodes per seed and test.
         darpa_steps: decisions per DARPA episode (the thesis' 40,000 timesteps: 8000).
         same_as: the row whose result this one shows (same agent and setup), if any.
+        first_seed: the first training seed (``train.py --seed``); a row's seeds are
+            ``first_seed`` ... ``first_seed + seeds - 1``. Only a seed slice (``slice_of``) of a
+            row starts past 0.
+        slice_of: for a seed slice, the full row's seed count; its result is one part of the
+            row's, merged into ``<name>.json`` once the slices cover every seed.
     """
 
     name: str
@@ -65,6 +70,34 @@ class Row:
     darpa_episodes: int = 20
     darpa_steps: int = 8000
     same_as: str | None = None
+    first_seed: int = 0
+    slice_of: int | None = None
+
+    @property
+    def result_name(self) -> str:
+        """File stem of this row's result (and its run folder): ``<name>``, or for a seed slice
+        ``<name>.seeds-<first>-<end>`` (end exclusive)."""
+        if self.slice_of is None:
+            return self.name
+        return f"{self.name}.seeds-{self.first_seed}-{self.first_seed + self.seeds}"
+
+    def seed_slice(self, start: int, stop: int) -> Row:
+        """The row restricted to its seeds ``start`` ... ``stop - 1`` (trained and evaluated on
+        their own, merged with the other slices later).
+
+        Raises:
+            ValueError: the slice is empty or outside ``0 ... seeds``.
+        """
+        if self.baseline is not None:
+            raise ValueError(f"row {self.name} is an untrained baseline: it has no seeds to slice")
+        if not 0 <= start < stop <= self.seeds:
+            raise ValueError(
+                f"seed slice {start}:{stop} of row {self.name} is not within its {self.seeds} "
+                f"seed(s); valid: A:B with 0 <= A < B <= {self.seeds}"
+            )
+        if (start, stop) == (0, self.seeds):
+            return self
+        return dataclasses.replace(self, seeds=stop - start, first_seed=start, slice_of=self.seeds)
 
     @property
     def thesis_numbers(self) -> dict[str, float]:

@@ -55,7 +55,7 @@ DEFAULT_OVERHEAD_S = 240.0
 
 
 def result_path(row: Row, results_dir: Path) -> Path:
-    return Path(results_dir) / f"{row.name}.json"
+    return Path(results_dir) / f"{row.result_name}.json"
 
 
 def is_done(row: Row, results_dir: Path) -> bool:
@@ -93,7 +93,7 @@ def train_command(row: Row, run_dir: Path, resume: bool) -> list[str]:
         "--total-steps",
         str(row.total_steps),
         "--seed",
-        "0",
+        str(row.first_seed),
         "--num-seeds",
         str(row.seeds),
         "--out",
@@ -230,7 +230,7 @@ def run_row(
     out = result_path(row, results_dir)
     if is_done(row, results_dir) and not force:
         return "skipped"
-    run_dir = Path(runs_dir) / row.name
+    run_dir = Path(runs_dir) / row.result_name
     t0 = time.time()
     cmds = []
     train: list[dict] = []
@@ -257,7 +257,7 @@ def run_row(
             recs = _records(d)
             train.append(
                 {
-                    "seed": s,
+                    "seed": row.first_seed + s,
                     "env_steps": p.get("env_steps"),
                     "steps_per_s": p.get("steps_per_s"),
                     "compile_s": p.get("compile_s"),
@@ -304,7 +304,13 @@ def run_row(
         darpa_results[test] = res
         log(f"  [{row.name}] DARPA {test} done ({res['seconds']:.0f} s)")
     cmds.append(
-        f"python -m octovox_jax.experiments run {row.name}  # evaluation: {row.episodes} "
+        f"python -m octovox_jax.experiments run {row.name}"
+        + (
+            f" --seed-slice {row.first_seed}:{row.first_seed + row.seeds}"
+            if row.slice_of is not None
+            else ""
+        )
+        + f"  # evaluation: {row.episodes} "
         f"episodes per seed at {', '.join(map(str, row.eval_steps))} decisions"
         + (
             f"; DARPA {', '.join(row.darpa)}: {row.darpa_episodes} episodes per seed of "
@@ -320,6 +326,8 @@ def run_row(
         "scene": row.scene,
         "total_steps": row.total_steps,
         "seeds": row.seeds,
+        "first_seed": row.first_seed,
+        "slice_of": row.slice_of,
         "num_envs": row.num_envs,
         "baseline": row.baseline,
         "train_args": list(row.train_args),
@@ -346,6 +354,109 @@ def run_row(
     return "partial" if partial else "done"
 
 
+def slice_results(row: Row, results_dir: Path) -> list[dict]:
+    """The complete (not partial) result records of ``row``'s seed slices, by first seed."""
+    out = []
+    for p in sorted(Path(results_dir).glob(f"{row.name}.seeds-*-*.json")):
+        try:
+            r = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if r.get("row") == row.name and r.get("slice_of") == row.seeds and not r.get("partial"):
+            r["_file"] = p.name
+            out.append(r)
+    return sorted(out, key=lambda r: r["first_seed"])
+
+
+# What the slices of one row must share to be merged (the rest is per seed or per call).
+_SLICE_SAME = ("agent", "scene", "total_steps", "num_envs", "train_args", "env_overrides")
+
+
+def merge_slices(row: Row, results_dir: Path, log=print) -> Path | None:
+    """Write ``<row>.json`` from seed-slice results once they cover every seed of ``row``.
+
+    Slices (``run --seed-slice A:B``) train and evaluate some of a row's seeds in their own call,
+    so a row longer than one device call can still be done. The merged record is what one call
+    with every seed would have written: per-seed training records, evaluations and DARPA results
+    in seed order and the summaries over all seeds; ``slices`` names the files it came from and
+    ``device`` every device they ran on. Each slice evaluated its seeds over the same evaluation
+    episodes (one call over all seeds gives each seed its own), so seeds' episodes may repeat
+    across slices. The episode lengths and DARPA tests kept are those every slice evaluated.
+
+    Returns:
+        The merged file, or None while the slices do not yet cover the row (or disagree on the
+        training setup, which is logged).
+    """
+    parts = slice_results(row, results_dir)
+    chain, nxt = [], 0
+    for r in parts:
+        if r["first_seed"] == nxt:
+            chain.append(r)
+            nxt += r["seeds"]
+    if nxt != row.seeds or not chain:
+        return None
+    for k in _SLICE_SAME:
+        if any(r.get(k) != chain[0].get(k) for r in chain):
+            log(f"  [{row.name}] seed slices differ in {k}: not merged")
+            return None
+    steps_keys = [k for k in chain[0]["eval"] if all(k in r["eval"] for r in chain)]
+    evals = {}
+    for k in steps_keys:
+        evs = [r["eval"][k] for r in chain]
+        evals[k] = {
+            "per_seed": [s for e in evs for s in e["per_seed"]],
+            "per_seed_sd": [s for e in evs for s in e["per_seed_sd"]],
+            "per_episode": {
+                m: [row_ for e in evs for row_ in e["per_episode"][m]]
+                for m in evs[0]["per_episode"]
+                if all(m in e["per_episode"] for e in evs)
+            },
+            "checkpoint_steps": [c for e in evs for c in e["checkpoint_steps"]],
+            "episodes": evs[0]["episodes"],
+            "max_steps": evs[0]["max_steps"],
+            "seconds": sum(e["seconds"] for e in evs),
+            "device": " + ".join(dict.fromkeys(e["device"] for e in evs)),
+        }
+    darpa = {}
+    for test in (
+        t for t in chain[0].get("darpa", {}) if all(t in r.get("darpa", {}) for r in chain)
+    ):
+        ds = [r["darpa"][test] for r in chain]
+        per_seed = [s for d in ds for s in d["per_seed"]]
+        darpa[test] = {
+            **{k: v for k, v in ds[0].items() if k not in ("per_seed", "summary", "seconds")},
+            "per_seed": per_seed,
+            "seconds": sum(d["seconds"] for d in ds),
+            "summary": {
+                k: stats.mean_ci([s[k] for s in per_seed if s.get(k) is not None])
+                for k in per_seed[0]
+            },
+        }
+    train = [t for r in chain for t in r["train"]]
+    record = {
+        **{k: v for k, v in chain[0].items() if k != "_file"},
+        "seeds": row.seeds,
+        "first_seed": 0,
+        "slice_of": None,
+        "partial": False,
+        "slices": [r["_file"] for r in chain],
+        "commands": [c for r in chain for c in r["commands"]],
+        "device": " + ".join(dict.fromkeys(r["device"] for r in chain)),
+        "finished": max(r["finished"] for r in chain),
+        "row_seconds": sum(r["row_seconds"] for r in chain),
+        "train": train,
+        "eval": evals,
+        "summary": summarize_row(row, evals, train),
+        "darpa": darpa,
+    }
+    out = result_path(row, results_dir)
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(record, indent=1, allow_nan=False, default=_json_default))
+    os.replace(tmp, out)
+    log(f"  [{row.name}] merged {len(chain)} seed slices into {out}")
+    return out
+
+
 def export_policies(row: Row, run_dir: Path, dest: Path) -> list[Path]:
     """Copy each seed's run folder into ``dest/<row>/`` with only what evaluation needs: the
     run's JSON and metrics files and its newest checkpoint cut down to the actor's parameters
@@ -363,7 +474,7 @@ def export_policies(row: Row, run_dir: Path, dest: Path) -> list[Path]:
 
     out = []
     for d in seed_dirs(row, run_dir):
-        target = Path(dest) / row.name / d.relative_to(run_dir)
+        target = Path(dest) / row.result_name / d.relative_to(run_dir)
         target.mkdir(parents=True, exist_ok=True)
         for f in d.iterdir():
             if f.is_file() and f.suffix in (".json", ".jsonl", ".csv"):
@@ -401,7 +512,8 @@ def estimate_seconds(row: Row, results_dir: Path) -> float:
             r = json.loads(p.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        if r.get("seeds") != row.seeds or not r.get("train"):
+        # A merged row's rates come from its slices' programs, not from one of row.seeds seeds.
+        if r.get("seeds") != row.seeds or not r.get("train") or r.get("slices"):
             continue
         s = r["summary"].get("train_steps_per_s") or {}
         if s.get("mean"):
