@@ -15,6 +15,10 @@ A row with a result file is done and never trained again unless ``force``. ``max
 the runner cleanly: a row is not started when the time left is shorter than its estimate (from
 the steps/s measured on this device by earlier rows), and a training still running at the deadline
 gets SIGINT, which checkpoints its last update (the next ``run`` resumes it).
+
+A row too long for one call runs in seed slices (``Row.seed_slice``: seeds A ... B-1 trained and
+evaluated on their own, into ``<row>.seeds-A-B.json``); ``merge_slices`` writes ``<row>.json``
+once the slices cover every seed.
 """
 
 from __future__ import annotations
