@@ -214,7 +214,11 @@ def _ray_leaves(pos: jax.Array, d: jax.Array, length: jax.Array, cfg: OctreeConf
     tb = t[None, None, :, :]
     axis_le = jnp.arange(3)[None, None, :, None] <= jnp.arange(3)[:, None, None, None]
     before = (tb < ta) | ((tb == ta) & axis_le)
-    n_crossed = jnp.sum(before, axis=3)  # [3, P, 3]
+    # Summed slice by slice: a reduction over this short last axis is written out as int32
+    # arrays and reduced slowly on XLA CPU; P adds fuse into the consumer.
+    n_crossed = before[..., 0].astype(jnp.int32)  # [3, P, 3]
+    for j in range(1, before.shape[3]):
+        n_crossed = n_crossed + before[..., j]
     idx = i0[None, None, :] + step[None, None, :] * n_crossed  # [3, P, 3]
     in_grid = jnp.all((idx >= 0) & (idx < shape), axis=-1)
     valid = (t < seg) & in_grid  # [3, P]

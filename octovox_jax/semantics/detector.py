@@ -200,7 +200,8 @@ def _occluders(obj_c, dist_c, nb_obj, nb_dist, nb_ok, cfg: DetectorConfig):
 
 def _window_counts(obj, dist, num_slots: int, cfg: DetectorConfig, cells, nbs, exists):
     """Per-slot counts from the frustum's cells only (a few percent of the fan), with one-hot
-    sums over the slots instead of scatters (XLA CPU runs a scatter serially per element)."""
+    sums over the slots instead of scatters (XLA CPU runs a scatter serially per element); only
+    the objects' total cells over the whole fan are one scatter-add."""
     flat_o, flat_d = obj.reshape(-1), dist.reshape(-1)
     o_w, d_w = flat_o[cells], flat_d[cells]
     vis = (o_w >= 0) & (o_w < num_slots) & (d_w <= cfg.max_range)
@@ -210,7 +211,10 @@ def _window_counts(obj, dist, num_slots: int, cfg: DetectorConfig, cells, nbs, e
     visible = jnp.sum(mine, axis=1, dtype=jnp.int32)
     occluded = jnp.sum(jnp.where(mine, occ[None, :], 0), axis=1, dtype=jnp.int32)
     dsum = jnp.sum(jnp.where(mine, d_w[None, :], 0.0), axis=1)
-    total = jnp.sum(flat_o[None, :] == slots[:, None], axis=1, dtype=jnp.int32)
+    # The whole fan's cells per slot: here one scatter-add of ones beats the one-hot sum, which
+    # XLA CPU writes out as an int32 [K, n_lat * n_lon] array before reducing it (3.5x the time).
+    ids = jnp.where((flat_o >= 0) & (flat_o < num_slots), flat_o, num_slots)
+    total = jnp.zeros(num_slots + 1, jnp.int32).at[ids].add(1)[:num_slots]
     return visible, total, occluded, dsum
 
 

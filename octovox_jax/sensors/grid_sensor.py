@@ -282,32 +282,31 @@ def project_voxels(
         limit = (1 << _SEEN_BIT) // 1024
         raise ValueError(f"projected sampling needs K * V <= {limit}, got {n_key}")
     live = active & (bank.obj_class[layout] >= 0)  # [K]
-    tol = cfg.depth_tolerance * bank.asset_pitch[bank.obj_asset[layout]]  # [K] metres
     packed = accel.pack_index.shape[-1] > 0
     if packed:
         # The layout's real voxels only (RayAccel.pack_*), in flat (slot, voxel) order.
         flat = accel.pack_index[layout]  # [N], -1: padding
         safe = jnp.maximum(flat, 0)
         slot = safe // n_vox
-        vox = accel.pack_pos[layout]  # [N, 3]
         real = (flat >= 0) & live[slot]
-        tol_v = tol[slot]
+        tol_v = cfg.depth_tolerance * accel.pack_pitch[layout]  # [N] metres
         seen_v = scanned.reshape(-1)[safe]
+        vx, vy, vz = (accel.pack_pos[layout, a] for a in range(3))  # [N] each
     else:
         vox = bank.vox_pos[layout]  # [K, V, 3]
         real = bank.vox_valid[layout] & live[:, None]
-        tol_v = tol[:, None]
+        tol_v = cfg.depth_tolerance * bank.asset_pitch[bank.obj_asset[layout]][:, None]  # [K, 1] m
         seen_v = scanned
-    rx, ry, rz = vox[..., 0] - pos[0], vox[..., 1] - pos[1], vox[..., 2] - pos[2]
+        vx, vy, vz = vox[..., 0], vox[..., 1], vox[..., 2]
+    rx, ry, rz = vx - pos[0], vy - pos[1], vz - pos[2]
     d = jnp.sqrt(rx * rx + ry * ry + rz * rz)
-    # Written out once: XLA CPU would otherwise redo the angle polynomials in each consumer.
-    cell, d = materialize((_cell_of(rx, ry, rz, d, jnp.cos(yaw), jnp.sin(yaw), cfg), d))
+    cell = _cell_of(rx, ry, rz, d, jnp.cos(yaw), jnp.sin(yaw), cfg)
     if cfg.backface_cos is not None:
         # A voxel whose outward normal faces away is behind its own object's surface; the centre
         # ray cannot tell when it misses a sub-cell object (docs/grid-sensor.md).
         if packed:
-            nrm = accel.pack_normal[layout]  # [N, 3] world frame
-            facing = nrm[..., 0] * rx + nrm[..., 1] * ry + nrm[..., 2] * rz
+            nx, ny, nz = (accel.pack_normal[layout, a] for a in range(3))  # [N] world frame
+            facing = nx * rx + ny * ry + nz * rz
         else:
             asset = bank.obj_asset[layout]
             nrm = accel.asset_normal[asset]  # [K, V, 3] local frame
@@ -322,13 +321,11 @@ def project_voxels(
         front = facing <= cfg.backface_cos * d
     else:
         front = True
-    ok = (
-        front
-        & (cell >= 0)
-        & real
-        & (d <= max_range)
-        & (d <= ray_dist[jnp.maximum(cell, 0)] + tol_v)
-    )
+    # Everything but the depth test written out once, so that the per-voxel geometry (the angle
+    # polynomials, the layout's voxel rows) has a single consumer: XLA CPU would otherwise redo
+    # it, or copy the rows out per env, for each consumer.
+    cell, d, near = materialize((cell, d, front & (cell >= 0) & real & (d <= max_range)))
+    ok = near & (d <= ray_dist[jnp.maximum(cell, 0)] + tol_v)
     seen = seen_v | (not cfg.voxel_channel)
     dq = jnp.minimum(jnp.floor(d * (levels / max_range)).astype(jnp.int32), levels - 1)
     # Ties in distance go to the lower flat index in both layouts (the packed order is the flat

@@ -78,9 +78,13 @@ class RayAccel:
     # Every layout's real voxels packed (the grid sensor's projection reads these instead of the
     # padded [K, V] slots, about 45 % of which are padding), in increasing slot * V + voxel order;
     # N = the most real voxels of any layout; pad entries have index -1. Empty (N = 0): unpacked.
+    # Component-major ([L, 3, N]) and with the voxel's own asset pitch: the projection then reads
+    # contiguous rows of the env's layout inside its fused loops, where an [L, N, 3] table and a
+    # per-slot pitch lookup were gathered into per-env copies first (a third of its time).
     pack_index: jax.Array  # int32[L, N] slot * V + voxel, -1 for padding
-    pack_pos: jax.Array  # float32[L, N, 3] world centre
-    pack_normal: jax.Array  # float32[L, N, 3] world outward normal (0: none)
+    pack_pos: jax.Array  # float32[L, 3, N] world centre (x, y, z rows)
+    pack_normal: jax.Array  # float32[L, 3, N] world outward normal (0: none)
+    pack_pitch: jax.Array  # float32[L, N] voxel edge of the voxel's asset (metres; 0 for padding)
     open_lo: tuple[int, int, int] = struct.field(pytree_node=False, default=(0, 0, 0))
     open_hi: tuple[int, int, int] = struct.field(pytree_node=False, default=(1, 1, 1))
 
@@ -194,7 +198,7 @@ def build_ray_accel(bank: SceneBank) -> RayAccel:
             np.asarray(bank.asset_origin)[a] + (cells + 0.5) * pitch
         )
     _check_voxels(bank, centre)
-    pack_index, pack_pos, pack_normal = _pack_voxels(bank, normal)
+    pack_index, pack_pos, pack_normal, pack_pitch = _pack_voxels(bank, normal)
     return RayAccel(
         static_dist=jnp.asarray(static_dist),
         asset_dist=jnp.asarray(asset_dist),
@@ -205,24 +209,27 @@ def build_ray_accel(bank: SceneBank) -> RayAccel:
         pack_index=jnp.asarray(pack_index),
         pack_pos=jnp.asarray(pack_pos),
         pack_normal=jnp.asarray(pack_normal),
+        pack_pitch=jnp.asarray(pack_pitch),
         open_lo=open_lo,
         open_hi=open_hi,
     )
 
 
 def _pack_voxels(bank: SceneBank, normal: np.ndarray):
-    """Each layout's real voxels (``vox_valid``) in slot-major order: flat index, world centre and
-    world outward normal (the asset normal turned by the object's yaw), padded to the largest
-    layout's count with index -1."""
+    """Each layout's real voxels (``vox_valid``) in slot-major order: flat index, world centre,
+    world outward normal (the asset normal turned by the object's yaw) and asset pitch, padded to
+    the largest layout's count with index -1; centres and normals component-major [L, 3, N]."""
     valid = np.asarray(bank.vox_valid)  # [L, K, V]
     n_lay, n_obj, n_vox = valid.shape
     flat_valid = valid.reshape(n_lay, -1)
     n = int(flat_valid.sum(1).max()) if flat_valid.size else 0
     index = np.full((n_lay, n), -1, np.int32)
-    pos = np.zeros((n_lay, n, 3), np.float32)
-    nrm = np.zeros((n_lay, n, 3), np.float32)
+    pos = np.zeros((n_lay, 3, n), np.float32)
+    nrm = np.zeros((n_lay, 3, n), np.float32)
+    pitch = np.zeros((n_lay, n), np.float32)
     vox_pos = np.asarray(bank.vox_pos).reshape(n_lay, -1, 3)
     asset = np.asarray(bank.obj_asset)
+    asset_pitch = np.asarray(bank.asset_pitch, np.float32)
     yaw = np.asarray(bank.obj_yaw)
     for lay in range(n_lay):
         idx = np.flatnonzero(flat_valid[lay])
@@ -230,11 +237,12 @@ def _pack_voxels(bank: SceneBank, normal: np.ndarray):
         local = normal[np.maximum(asset[lay, k], 0), v]  # [n_l, 3]
         c, s_ = np.cos(yaw[lay, k]), np.sin(yaw[lay, k])
         index[lay, : idx.size] = idx
-        pos[lay, : idx.size] = vox_pos[lay, idx]
-        nrm[lay, : idx.size, 0] = c * local[:, 0] - s_ * local[:, 1]
-        nrm[lay, : idx.size, 1] = s_ * local[:, 0] + c * local[:, 1]
-        nrm[lay, : idx.size, 2] = local[:, 2]
-    return index, pos, nrm
+        pos[lay, :, : idx.size] = vox_pos[lay, idx].T
+        nrm[lay, 0, : idx.size] = c * local[:, 0] - s_ * local[:, 1]
+        nrm[lay, 1, : idx.size] = s_ * local[:, 0] + c * local[:, 1]
+        nrm[lay, 2, : idx.size] = local[:, 2]
+        pitch[lay, : idx.size] = asset_pitch[asset[lay, k]]
+    return index, pos, nrm, pitch
 
 
 def unpacked(accel: RayAccel) -> RayAccel:
@@ -243,8 +251,9 @@ def unpacked(accel: RayAccel) -> RayAccel:
     n_lay = accel.pack_index.shape[0]
     return accel.replace(
         pack_index=jnp.zeros((n_lay, 0), jnp.int32),
-        pack_pos=jnp.zeros((n_lay, 0, 3), jnp.float32),
-        pack_normal=jnp.zeros((n_lay, 0, 3), jnp.float32),
+        pack_pos=jnp.zeros((n_lay, 3, 0), jnp.float32),
+        pack_normal=jnp.zeros((n_lay, 3, 0), jnp.float32),
+        pack_pitch=jnp.zeros((n_lay, 0), jnp.float32),
     )
 
 
