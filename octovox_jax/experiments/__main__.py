@@ -260,16 +260,20 @@ def main(argv: list[str] | None = None) -> int:
             f"{row.total_steps:,} steps)",
             flush=True,
         )
-        status = runner.run_row(
-            row,
-            args.results,
-            args.runs,
-            deadline,
-            args.force,
-            log=lambda s: print(s, flush=True),
-            eval_reserve_s=args.eval_reserve,
-            export_dir=args.export_policies,
-        )
+        try:
+            status = runner.run_row(
+                row,
+                args.results,
+                args.runs,
+                deadline,
+                args.force,
+                log=lambda s: print(s, flush=True),
+                eval_reserve_s=args.eval_reserve,
+                export_dir=args.export_policies,
+            )
+        except RuntimeError as e:  # the trainer printed its own error above
+            print(f"error: {e}", file=sys.stderr)
+            return 1
         print(f"{row.result_name}: {status}", flush=True)
         if status == "done" and row is not full:
             runner.merge_slices(full, args.results, log=lambda s: print(s, flush=True))
