@@ -3,6 +3,8 @@ retracing."""
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -34,8 +36,17 @@ def _rollout_fn(env, steps: int, batch: int = 2):
     return run
 
 
-def _random_rollout(env, steps: int, seed: int = 0, batch: int = 2):
-    return jax.jit(_rollout_fn(env, steps, batch))(jax.random.PRNGKey(seed))
+# The proposed method's rollout also checks determinism and auto-reset's new layouts, so it runs
+# 5-decision episodes over a 16-layout bank (the other agents: 40 decisions, 4 layouts).
+OVERRIDES = {"explorer-entropy-8": dict(num_layouts=16, max_steps=5)}
+
+
+@functools.cache
+def _compiled_rollout(agent: str):
+    """``(env, rollout)``: the agent's env and its jitted 50-decision rollout of 2 envs, compiled
+    once per test process (two tests fly the proposed method's)."""
+    env = ov.make(agent, scene=SCENE, **OVERRIDES.get(agent, SMALL))
+    return env, jax.jit(_rollout_fn(env, 50))
 
 
 # Compiled end to end (CI time: about a minute each on 2 cores): the no-sensor baseline, a blind
@@ -56,9 +67,9 @@ RUN_AGENTS = (
 
 @pytest.mark.parametrize("agent", RUN_AGENTS)
 def test_agent_runs_50_steps(agent):
-    env = ov.make(agent, scene=SCENE, **SMALL)
+    env, rollout = _compiled_rollout(agent)
     size = env.observation_size
-    final, (reward, done, obs, layout) = _random_rollout(env, 50)
+    final, (reward, done, obs, layout) = rollout(jax.random.PRNGKey(0))
     assert obs["state"].shape == (50, 2, *size["state"])
     if env.config.agent.grid_obs:
         assert obs["grid"].shape == (50, 2, *size["grid"])
@@ -66,8 +77,8 @@ def test_agent_runs_50_steps(agent):
         assert "grid" not in obs and "grid" not in size
     for leaf in jax.tree_util.tree_leaves((reward, obs)):
         assert np.all(np.isfinite(np.asarray(leaf))), agent
-    # max_steps=40 forces at least one reset within 50 decisions: reward/done stay finite and
-    # the episode counter restarts.
+    # max_steps of 40 (or 5) forces at least one reset within 50 decisions: reward/done stay
+    # finite and the episode counter restarts.
     assert np.asarray(done).sum() >= 2
 
 
@@ -83,8 +94,7 @@ def test_every_agent_traces_with_declared_shapes(agent):
 
 
 def test_same_seed_same_rollout_and_resets_draw_new_layouts():
-    env = ov.make("explorer-entropy-8", scene=SCENE, num_layouts=16, max_steps=5)
-    run = jax.jit(_rollout_fn(env, 30, batch=4))
+    _, run = _compiled_rollout("explorer-entropy-8")
     a = run(jax.random.PRNGKey(3))
     b = run(jax.random.PRNGKey(3))
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
@@ -93,10 +103,23 @@ def test_same_seed_same_rollout_and_resets_draw_new_layouts():
     assert len(np.unique(layouts)) > 4, "auto-reset must draw new layouts from the bank"
 
 
+@functools.cache
+def _counted_step():
+    """``(reset, step, traces)``: the auto-resetting single env's jitted reset and step, and the
+    list the step's Python body appends to each time it is traced."""
+    env = AutoResetWrapper(ov.make("octree-8", scene=SCENE, **SMALL))
+    traces = []
+
+    def step(s, a):
+        traces.append(1)
+        return env.step(s, a)
+
+    return jax.jit(env.reset), jax.jit(step), traces
+
+
 def test_nan_and_out_of_range_actions_are_sanitized_and_counted():
-    env = ov.make("voxel++100", scene=SCENE, **SMALL)
-    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
-    step = jax.jit(env.step)
+    reset, step, _ = _counted_step()
+    state = reset(jax.random.PRNGKey(0))
     for a in ([jnp.nan, 0.0, 0.0, 0.0], [jnp.inf, -jnp.inf, 5.0, -7.0], [0.5, 0.0, 0.0, 0.0]):
         state = step(state, jnp.asarray(a, jnp.float32))
         for leaf in jax.tree_util.tree_leaves((state.obs, state.reward, state.pipeline_state)):
@@ -107,15 +130,8 @@ def test_nan_and_out_of_range_actions_are_sanitized_and_counted():
 
 
 def test_step_compiles_once():
-    env = AutoResetWrapper(ov.make("octree-8", scene=SCENE, **SMALL))
-    traces = []
-
-    def step(s, a):
-        traces.append(1)
-        return env.step(s, a)
-
-    step = jax.jit(step)
-    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    reset, step, traces = _counted_step()
+    state = reset(jax.random.PRNGKey(0))
     for i in range(45):  # crosses an episode end (max_steps=40)
         state = step(state, jnp.full((4,), 0.1 * (i % 3), jnp.float32))
     assert len(traces) == 1
