@@ -107,6 +107,10 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _log(line: str) -> None:
+    print(line, flush=True)
+
+
 def _select(names: list[str]) -> list[rows_lib.Row]:
     return rows_lib.select(names)
 
@@ -244,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         if row is not full:
             if runner.is_done(row, args.results) and not args.force:
                 print(f"{row.result_name}: done (result file exists)")
-                runner.merge_slices(full, args.results, log=lambda s: print(s, flush=True))
+                runner.merge_slices(full, args.results, log=_log)
                 continue
         if deadline is not None:
             est = runner.estimate_seconds(row, args.results)
@@ -267,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.runs,
                 deadline,
                 args.force,
-                log=lambda s: print(s, flush=True),
+                log=_log,
                 eval_reserve_s=args.eval_reserve,
                 export_dir=args.export_policies,
             )
@@ -276,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         print(f"{row.result_name}: {status}", flush=True)
         if status == "done" and row is not full:
-            runner.merge_slices(full, args.results, log=lambda s: print(s, flush=True))
+            runner.merge_slices(full, args.results, log=_log)
         if status in ("interrupted", "partial"):
             return 0
     return 0

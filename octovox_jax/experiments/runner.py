@@ -208,6 +208,12 @@ def summarize_row(row: Row, evals: dict[str, dict], train: list[dict]) -> dict[s
     return out
 
 
+def darpa_summary(per_seed: list[dict]) -> dict[str, Any]:
+    """Mean and 95 % interval over seeds of each DARPA metric (seeds without a value, e.g. no
+    goal reached, are left out)."""
+    return {k: stats.mean_ci([s[k] for s in per_seed if s.get(k) is not None]) for k in per_seed[0]}
+
+
 def run_row(
     row: Row,
     results_dir: Path = DEFAULT_RESULTS,
@@ -301,10 +307,7 @@ def run_row(
         res = evaluate_darpa(
             seed_dirs(row, run_dir), test, episodes=row.darpa_episodes, max_steps=row.darpa_steps
         )
-        res["summary"] = {
-            k: stats.mean_ci([s[k] for s in res["per_seed"] if s.get(k) is not None])
-            for k in res["per_seed"][0]
-        }
+        res["summary"] = darpa_summary(res["per_seed"])
         darpa_results[test] = res
         log(f"  [{row.name}] DARPA {test} done ({res['seconds']:.0f} s)")
     cmds.append(
@@ -431,10 +434,7 @@ def merge_slices(row: Row, results_dir: Path, log=print) -> Path | None:
             **{k: v for k, v in ds[0].items() if k not in ("per_seed", "summary", "seconds")},
             "per_seed": per_seed,
             "seconds": sum(d["seconds"] for d in ds),
-            "summary": {
-                k: stats.mean_ci([s[k] for s in per_seed if s.get(k) is not None])
-                for k in per_seed[0]
-            },
+            "summary": darpa_summary(per_seed),
         }
     train = [t for r in chain for t in r["train"]]
     record = {
