@@ -19,6 +19,14 @@ buys and how long the thesis' 30M-step budget takes. Results are printed and sav
     python benchmarks/bench_train.py --num-envs 8192 32768 --repeats 3   # on a GPU
     python benchmarks/bench_train.py --toy --num-envs 64 256             # the toy workloads
     python benchmarks/bench_train.py --image-dtype float32 --memory-only # float32 buffer's bytes
+    python benchmarks/bench_train.py --split                            # where an update goes
+
+``--split`` also times the phases of one update, each compiled as a program of its own from the
+trainer's own functions, on the state the timed updates left: the rollout (env steps, the policy
+acting, the critic's values), the advantages (the ICM's intrinsic rewards, GAE), the epochs of
+minibatch steps (the learner), and the learner again without the ICM's gradient steps; with
+``--env-only`` the bare env's share of the rollout. Their sum is compared with the fused update
+(XLA may overlap or fuse across the phases, so the sum can differ from it).
 
 Saved to ``benchmarks/results/bench_train_<workload>_<backend>.json`` (``--out`` to change); the
 command line is stored in the JSON (``argv``).
@@ -27,6 +35,7 @@ command line is stored in the JSON (``argv``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -40,6 +49,7 @@ from suite import workloads
 
 from octovox_jax.rl.icm import ICMConfig
 from octovox_jax.rl.networks import NetworkConfig
+from octovox_jax.rl.optim import adam_init
 from octovox_jax.rl.ppo import PPOConfig, PPOHParams, PPOTrainer
 from octovox_jax.rl.testing import PointMassConfig, PointMassEnv
 
@@ -145,6 +155,14 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
     )
     if args.env_only:
         out.update(env_only_steps_per_s(env, cfg.num_envs, cfg.rollout_length, args.repeats))
+    if args.split:
+        out["split"] = update_split(trainer, runner, hp, args)
+        if args.env_only:
+            env_s = cfg.samples_per_update / out["env_only_steps_per_s"]
+            out["split"]["env_s"] = round(env_s, 4)
+            out["split"]["acting_s"] = round(out["split"]["rollout_s"] - env_s, 4)
+        out["split"]["update_s"] = round(w / args.chunk, 4)
+        print_split(out["split"])
     print(
         f"{name:>8} B={cfg.num_envs:6d} T={cfg.rollout_length:3d} icm={cfg.use_icm!s:5} "
         f"compile {out['chunk_compile_s']:7.1f}s  {rate:>10,.0f} steps/s (per CPU-s "
@@ -153,6 +171,75 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
         flush=True,
     )
     return out
+
+
+def update_split(trainer: PPOTrainer, runner, hp, args) -> dict:
+    """Wall and CPU seconds of one update's phases, each its own compiled program (median of
+    ``args.repeats`` calls after one warm-up call), on the state ``runner``."""
+    cfg = trainer.cfg
+    k_rollout, k_learn = jax.random.split(runner.rng)
+
+    def rollout(params, env_state):
+        return trainer._rollout(params, env_state, k_rollout)
+
+    def advantages(runner, ro):
+        adv, ret = trainer._advantages(runner, ro, hp, {})
+        return trainer._batch(ro, adv, ret)
+
+    def learn(tr):
+        def f(runner, data):
+            _, lr, beta, clip_eps = tr._schedules(runner.update_step, hp)
+            return tr._learn(runner, data, k_learn, lr, beta, clip_eps, hp)
+
+        return f
+
+    def timed(name, fn, *xs):
+        t0 = time.perf_counter()
+        compiled = jax.jit(fn).lower(*xs).compile()
+        compile_s = time.perf_counter() - t0
+        result = jax.block_until_ready(compiled(*xs))  # warm-up
+        wall, cpu = [], []
+        for _ in range(args.repeats):
+            t0, c0 = time.perf_counter(), time.process_time()
+            jax.block_until_ready(compiled(*xs))
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        out[f"{name}_s"] = round(float(np.median(wall)), 4)
+        out[f"{name}_cpu_s"] = round(float(np.median(cpu)), 4)
+        out[f"{name}_compile_s"] = round(compile_s, 2)
+        print(f"  {name}: {out[f'{name}_s']:.3f} s a call (compile {compile_s:.1f} s)", flush=True)
+        return result
+
+    out: dict = {}
+    _, ro, _ = timed("rollout", rollout, runner.params, runner.env_state)
+    data = timed("advantages", advantages, runner, ro)
+    timed("learn", learn(trainer), runner, data)
+    if trainer.icm is not None:
+        plain = PPOTrainer(trainer.env, dataclasses.replace(cfg, use_icm=False))
+        no_icm = runner.replace(icm_params={}, icm_opt_state=adam_init({}))
+        timed("learn_without_icm", learn(plain), no_icm, data)
+        out["icm_learn_s"] = round(out["learn_s"] - out["learn_without_icm_s"], 4)
+    out["sum_of_phases_s"] = round(out["rollout_s"] + out["advantages_s"] + out["learn_s"], 4)
+    return out
+
+
+def print_split(split: dict) -> None:
+    total = split["update_s"]
+
+    def part(name: str) -> str:
+        return f"{split[name + '_s']:.2f} s ({100 * split[name + '_s'] / total:.0f} %)"
+
+    rollout = part("rollout")
+    if "env_s" in split:
+        rollout += f" [env {part('env')}, acting {part('acting')}]"
+    learn = part("learn")
+    if "icm_learn_s" in split:
+        learn += f" [ICM {part('icm_learn')}]"
+    print(
+        f"  update {total:.2f} s: rollout {rollout}, advantages {part('advantages')}, "
+        f"learn {learn}; the phases alone sum to {split['sum_of_phases_s']:.2f} s",
+        flush=True,
+    )
 
 
 def ppo_config(args, num_envs: int, use_icm: bool) -> PPOConfig:
@@ -189,6 +276,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2, help="timed calls")
     ap.add_argument("--env-only", action="store_true", help="also the bare env's steps/s")
     ap.add_argument("--memory-only", action="store_true", help="compile and analyse, no run")
+    ap.add_argument(
+        "--split",
+        action="store_true",
+        help="also time the update's phases as programs of their own",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
