@@ -173,11 +173,13 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
     return out
 
 
-def update_split(trainer: PPOTrainer, runner, hp, args) -> dict:
-    """Wall and CPU seconds of one update's phases, each its own compiled program (median of
-    ``args.repeats`` calls after one warm-up call), on the state ``runner``."""
-    cfg = trainer.cfg
-    k_rollout, k_learn = jax.random.split(runner.rng)
+def update_phases(trainer: PPOTrainer, hp, rng) -> dict:
+    """The phases of ``trainer.update`` as pure functions, with the keys ``update`` draws from
+    ``rng`` (the runner's key), so that together they compute exactly one update:
+    ``rollout(params, env_state) -> (env_state, rollout, metrics)``, ``advantages(runner,
+    rollout) -> batch``, ``learn(runner, batch) -> ((params, opt_state, icm_params,
+    icm_opt_state), aux)``; ``learn_with(other_trainer)`` is ``learn`` of another trainer."""
+    _, k_rollout, k_learn = jax.random.split(rng, 3)
 
     def rollout(params, env_state):
         return trainer._rollout(params, env_state, k_rollout)
@@ -186,12 +188,23 @@ def update_split(trainer: PPOTrainer, runner, hp, args) -> dict:
         adv, ret = trainer._advantages(runner, ro, hp, {})
         return trainer._batch(ro, adv, ret)
 
-    def learn(tr):
-        def f(runner, data):
+    def learn_with(tr):
+        def learn(runner, data):
             _, lr, beta, clip_eps = tr._schedules(runner.update_step, hp)
             return tr._learn(runner, data, k_learn, lr, beta, clip_eps, hp)
 
-        return f
+        return learn
+
+    return dict(
+        rollout=rollout, advantages=advantages, learn=learn_with(trainer), learn_with=learn_with
+    )
+
+
+def update_split(trainer: PPOTrainer, runner, hp, args) -> dict:
+    """Wall and CPU seconds of one update's phases, each its own compiled program (median of
+    ``args.repeats`` calls after one warm-up call), on the state ``runner``."""
+    cfg = trainer.cfg
+    phases = update_phases(trainer, hp, runner.rng)
 
     def timed(name, fn, *xs):
         t0 = time.perf_counter()
@@ -211,13 +224,13 @@ def update_split(trainer: PPOTrainer, runner, hp, args) -> dict:
         return result
 
     out: dict = {}
-    _, ro, _ = timed("rollout", rollout, runner.params, runner.env_state)
-    data = timed("advantages", advantages, runner, ro)
-    timed("learn", learn(trainer), runner, data)
+    _, ro, _ = timed("rollout", phases["rollout"], runner.params, runner.env_state)
+    data = timed("advantages", phases["advantages"], runner, ro)
+    timed("learn", phases["learn"], runner, data)
     if trainer.icm is not None:
         plain = PPOTrainer(trainer.env, dataclasses.replace(cfg, use_icm=False))
         no_icm = runner.replace(icm_params={}, icm_opt_state=adam_init({}))
-        timed("learn_without_icm", learn(plain), no_icm, data)
+        timed("learn_without_icm", phases["learn_with"](plain), no_icm, data)
         out["icm_learn_s"] = round(out["learn_s"] - out["learn_without_icm_s"], 4)
     out["sum_of_phases_s"] = round(out["rollout_s"] + out["advantages_s"] + out["learn_s"], 4)
     return out

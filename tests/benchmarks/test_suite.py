@@ -386,3 +386,53 @@ def test_cli_plans():
     assert custom.env_overrides == (("max_steps", 50),) and custom.scene == "island-small"
     with pytest.raises(SystemExit):
         run_cli.plan_from_args(parser.parse_args(["--env-override", "oops"]), "cpu")
+
+
+def test_update_split_phases_compose_to_one_fused_update():
+    """``bench_train --split`` times the update's phases as programs of their own: run one after
+    the other they must compute the update ``PPOTrainer.update`` computes (the grid toy env with
+    the ICM, so every phase is there)."""
+    import bench_train
+
+    from octovox_jax.rl.icm import ICMConfig
+    from octovox_jax.rl.networks import NetworkConfig
+    from octovox_jax.rl.ppo import PPOConfig, PPOHParams, PPOTrainer
+    from octovox_jax.rl.testing import PointMassConfig
+
+    env = PointMassEnv(PointMassConfig(grid=True))
+    cfg = PPOConfig(
+        num_envs=8,
+        rollout_length=8,
+        minibatch_size=32,
+        num_epochs=2,
+        total_steps=8 * 8 * 4,
+        network=NetworkConfig(hidden_units=16, num_layers=1),
+        use_icm=True,
+        icm=ICMConfig(encoding_size=16),
+    )
+    trainer = PPOTrainer(env, cfg)
+    hp = PPOHParams().as_arrays()
+    runner = trainer.init_fn(jax.random.PRNGKey(3))
+    fused, _ = jax.jit(trainer.update)(runner, hp)
+
+    phases = bench_train.update_phases(trainer, hp, runner.rng)
+    env_state, ro, _ = jax.jit(phases["rollout"])(runner.params, runner.env_state)
+    data = jax.jit(phases["advantages"])(runner, ro)
+    (params, _, icm_params, _), _ = jax.jit(phases["learn"])(runner, data)
+
+    for got, want in ((params, fused.params), (icm_params, fused.icm_params)):
+        for g, w in zip(
+            jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want), strict=True
+        ):
+            np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(env_state.obs["state"]), fused.env_state.obs["state"])
+    # The ICM really trains in the learn phase (its parameters moved).
+    moved = [
+        not np.allclose(np.asarray(a), np.asarray(b))
+        for a, b in zip(
+            jax.tree_util.tree_leaves(icm_params),
+            jax.tree_util.tree_leaves(runner.icm_params),
+            strict=True,
+        )
+    ]
+    assert any(moved)
