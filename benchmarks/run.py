@@ -49,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-layouts", type=int, help="scene-bank layouts (default: the scene's)")
     p.add_argument("--subsystem-envs", type=int, help="env count of the subsystem table")
     p.add_argument("--subsystem-agent", help="agent whose env the subsystems come from")
-    p.add_argument("--train-envs", type=int, help="env count of both PPO trainers")
+    p.add_argument("--train-envs", type=int, nargs="+", help="env counts of both PPO trainers")
     p.add_argument("--train-agents", nargs="+", help="agents our PPO trains")
     p.add_argument("--brax-agent", help="agent Brax's PPO trains (vector observations only)")
     p.add_argument("--rollout", type=int, help="T, env steps per env per update (default 64)")
@@ -95,7 +95,6 @@ def plan_from_args(args: argparse.Namespace, backend: str):
         "num_layouts",
         "subsystem_envs",
         "subsystem_agent",
-        "train_envs",
         "brax_agent",
         "rollout",
         "minibatch",
@@ -108,7 +107,7 @@ def plan_from_args(args: argparse.Namespace, backend: str):
         value = getattr(args, name)
         if value is not None:
             repl[name] = value
-    for name in ("num_envs", "agents", "train_agents"):
+    for name in ("num_envs", "agents", "train_agents", "train_envs"):
         value = getattr(args, name)
         if value:
             repl[name] = tuple(value)

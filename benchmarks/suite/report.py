@@ -255,7 +255,7 @@ def _training_table(res: dict) -> list[str]:
         ]
     ]
     for r in res.get("brax", []):
-        x = vs_unity.get(f"brax:{r['agent']}")
+        x = vs_unity.get(f"brax:{r['agent']}@{r.get('num_envs')}")
         one = "1.00" if r.get("rate_median") else "–"
         body.append(
             [
@@ -269,8 +269,8 @@ def _training_table(res: dict) -> list[str]:
             ]
         )
     for r in res.get("ppo", []):
-        ratio = d.get("ours_vs_brax", {}).get(r["agent"])
-        x = vs_unity.get(f"ours:{r['agent']}")
+        ratio = d.get("ours_vs_brax", {}).get(r["agent"], {}).get(str(r.get("num_envs")))
+        x = vs_unity.get(f"ours:{r['agent']}@{r.get('num_envs')}")
         icm = " + ICM" if r.get("icm") else ""
         body.append(
             [
@@ -367,7 +367,10 @@ def summary_table(results: list[tuple[Path, dict]]) -> list[str]:
             + [
                 trained(res.get("ppo", [])),
                 trained(res.get("brax", [])),
-                ", ".join(f"{v:.2f}" for v in ratios.values()) or "–",
+                ", ".join(
+                    f"{v:.2f} @ {int(n):,}" for by_n in ratios.values() for n, v in by_n.items()
+                )
+                or "–",
             ]
         )
     head = (
@@ -380,7 +383,8 @@ def summary_table(results: list[tuple[Path, dict]]) -> list[str]:
 
 def plot_result(res: dict, png: Path) -> Path | None:
     """Env steps/s against env count (log-log), one line per agent, the physics ceiling dashed,
-    min–max as error bars, the training rates as points and the Unity figure as a line."""
+    min–max as error bars, the training rates as stars (joined where a trainer ran at several env
+    counts) and the Unity figure as a line."""
     rows = [r for r in res.get("env", []) if r.get("rate_median")]
     if not rows:
         return None
@@ -422,16 +426,18 @@ def plot_result(res: dict, png: Path) -> Path | None:
             marker="s",
             label="bare MJX drone (physics ceiling)",
         )
-    for r in res.get("ppo", []) + res.get("brax", []):
-        if r.get("rate_median"):
-            who = "Brax PPO" if "brax" in r.get("trainer", "") else "our PPO"
+    # Training steps/s against the training env count: one line per trainer and agent.
+    for section, who in (("ppo", "our PPO"), ("brax", "Brax PPO")):
+        done = [r for r in res.get(section, []) if r.get("rate_median")]
+        for a in dict.fromkeys(r["agent"] for r in done):
+            rs = sorted((r for r in done if r["agent"] == a), key=lambda r: r["num_envs"])
             ax.plot(
-                [r["num_envs"]],
-                [r["rate_median"]],
+                [r["num_envs"] for r in rs],
+                [r["rate_median"] for r in rs],
                 marker="*",
                 markersize=12,
-                linestyle="none",
-                label=f"{who} training: {r['agent']}",
+                linestyle="-." if len(rs) > 1 else "none",
+                label=f"{who} training: {a}",
             )
     unity = res.get("unity_baseline", {}).get("steps_per_s")
     if unity:
@@ -465,7 +471,11 @@ def render(results_dir: Path, readme: Path) -> list[Path]:
     Returns:
         The result JSON paths rendered.
     """
+    from suite.runner import derived  # (imports jax)
+
     results = load_results(results_dir)
+    for _, res in results:  # the ratios are redone from the rows, whatever suite version saved them
+        res["derived"] = derived(res)
     lines = [BEGIN, ""]
     if results:
         lines += ["## Results", "", *summary_table(results), ""]

@@ -4,8 +4,9 @@ Sections, in the order they run:
     env         env steps/s of each agent at each env count (the headline table and the plot);
     ceiling     MJX stepping the bare drone at the same env counts (the physics ceiling);
     subsystems  each part of one decision alone at one env count (where the time goes);
-    ppo         our PPO's training steps/s (thesis settings) for each training agent;
-    brax        Brax's own PPO trainer training the same env at the same env count.
+    ppo         our PPO's training steps/s (thesis settings) for each training agent at each
+                training env count;
+    brax        Brax's own PPO trainer training the same env at the same env counts.
 
 A measurement that fails (out of memory at a large env count, say) is recorded with its error and
 the run goes on; the result is saved after every section, so a run stopped by a time limit still
@@ -50,7 +51,7 @@ class Plan:
         subsystem_envs: env count of the subsystem section.
         train_agents: agents trained by our PPO.
         brax_agent: the agent Brax's PPO trains (observations must be "state" only).
-        train_envs: env count of both trainers.
+        train_envs: env counts of both trainers (training steps/s against env count).
         rollout: T, env steps per env per update, both trainers.
         minibatch: samples per gradient step, both trainers.
         repeats: timed calls per env/ceiling/subsystem measurement.
@@ -71,7 +72,7 @@ class Plan:
     subsystem_envs: int = 1024
     train_agents: tuple[str, ...] = ("blind-agent-voxel", "explorer-entropy-8")
     brax_agent: str = "blind-agent-voxel"
-    train_envs: int = 256
+    train_envs: tuple[int, ...] = (256,)
     rollout: int = 64
     minibatch: int = 1024
     repeats: int = 5
@@ -89,7 +90,7 @@ def default_plan(platform: str, quick: bool = False) -> Plan:
     CPU: 64, 1024 and 8192 envs (most of a full run is XLA compiling: one program per agent and
     env count); quick: 256 envs, 3 repeats, 64 training envs, only the blind agent trained.
     Accelerators: 2048, 8192 and 32768 envs, both trainers at 2048 envs (``train.py``'s
-    default); quick: 4096 envs, training at 1024.
+    default) and 8192; quick: 4096 envs, training at 1024.
     """
     if platform == "cpu":
         if quick:
@@ -97,7 +98,7 @@ def default_plan(platform: str, quick: bool = False) -> Plan:
                 mode="quick",
                 num_envs=(256,),
                 subsystem_envs=256,
-                train_envs=64,
+                train_envs=(64,),
                 train_agents=("blind-agent-voxel",),
                 repeats=3,
                 train_repeats=3,
@@ -109,7 +110,7 @@ def default_plan(platform: str, quick: bool = False) -> Plan:
             mode="quick",
             num_envs=(4096,),
             subsystem_envs=4096,
-            train_envs=1024,
+            train_envs=(1024,),
             train_agents=("blind-agent-voxel",),
             repeats=3,
             train_repeats=3,
@@ -119,7 +120,7 @@ def default_plan(platform: str, quick: bool = False) -> Plan:
         mode="full",
         num_envs=(2048, 8192, 32768),
         subsystem_envs=8192,
-        train_envs=2048,
+        train_envs=(2048, 8192),
         repeats=5,
         train_repeats=3,
         target_s=0.3,
@@ -376,29 +377,30 @@ class Suite:
         p = self.plan
         budget = Budget(repeats=p.train_repeats)
         for agent in p.train_agents:
-            self._measure(
-                "ppo",
-                {"agent": agent},
-                lambda a=agent: ppo_ours(
-                    wrap_for_training(self.env(a)),
-                    p.train_envs,
-                    bool(self.env(a).config.agent.icm),
-                    budget,
-                    p.rollout,
-                    p.minibatch,
-                    p.seed,
-                ),
-            )
+            for n in p.train_envs:
+                self._measure(
+                    "ppo",
+                    {"agent": agent, "num_envs": n},
+                    lambda a=agent, n=n: ppo_ours(
+                        wrap_for_training(self.env(a)),
+                        n,
+                        bool(self.env(a).config.agent.icm),
+                        budget,
+                        p.rollout,
+                        p.minibatch,
+                        p.seed,
+                    ),
+                )
 
     def _section_brax(self) -> None:
         p = self.plan
         budget = Budget(repeats=p.train_repeats)
 
-        def run():
+        def run(n):
             base = self.env(p.brax_agent)
             return ppo_brax(
                 base,
-                p.train_envs,
+                n,
                 base.config.episode.max_steps,
                 budget,
                 p.rollout,
@@ -406,15 +408,17 @@ class Suite:
                 seed=p.seed,
             )
 
-        self._measure("brax", {"agent": p.brax_agent}, run)
+        for n in p.train_envs:
+            self._measure("brax", {"agent": p.brax_agent, "num_envs": n}, lambda n=n: run(n))
 
 
 def derived(result: dict) -> dict:
     """The ratios the report leads with (computed from the rows, so ``--render`` can redo it).
 
     * ``env_vs_ceiling``: env steps/s / bare-MJX decisions/s, per agent and env count;
-    * ``ours_vs_brax``: our PPO's training steps/s / Brax PPO's, same agent and env count;
-    * ``vs_unity``: training steps/s / the thesis' Unity figure (86.8 steps/s);
+    * ``ours_vs_brax``: our PPO's training steps/s / Brax PPO's, per agent and env count;
+    * ``vs_unity``: training steps/s / the thesis' Unity figure (86.8 steps/s), keyed
+      ``"ours:<agent>@<envs>"`` and ``"brax:<agent>@<envs>"``;
     * ``best``: each agent's best env steps/s over the env counts.
     """
     ok = lambda rows: [r for r in rows if r.get("rate_median")]  # noqa: E731
@@ -429,14 +433,17 @@ def derived(result: dict) -> dict:
         if best is None or r["rate_median"] > best["rate_median"]:
             out["best"][r["agent"]] = {"num_envs": r["num_envs"], "rate_median": r["rate_median"]}
     unity = result.get("unity_baseline", {}).get("steps_per_s", UNITY_STEPS_PER_S)
-    brax = {r["agent"]: r for r in ok(result.get("brax", []))}
+    brax = {(r["agent"], r["num_envs"]): r for r in ok(result.get("brax", []))}
     for r in ok(result.get("ppo", [])):
-        out["vs_unity"][f"ours:{r['agent']}"] = round(r["rate_median"] / unity, 1)
-        b = brax.get(r["agent"])
-        if b is not None and b["num_envs"] == r["num_envs"]:
-            out["ours_vs_brax"][r["agent"]] = round(r["rate_median"] / b["rate_median"], 3)
-    for r in brax.values():
-        out["vs_unity"][f"brax:{r['agent']}"] = round(r["rate_median"] / unity, 1)
+        n = r["num_envs"]
+        out["vs_unity"][f"ours:{r['agent']}@{n}"] = round(r["rate_median"] / unity, 1)
+        b = brax.get((r["agent"], n))
+        if b is not None:
+            out["ours_vs_brax"].setdefault(r["agent"], {})[str(n)] = round(
+                r["rate_median"] / b["rate_median"], 3
+            )
+    for (agent, n), r in brax.items():
+        out["vs_unity"][f"brax:{agent}@{n}"] = round(r["rate_median"] / unity, 1)
     return out
 
 

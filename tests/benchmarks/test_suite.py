@@ -284,7 +284,11 @@ def _fake_result(ours: dict, brax: dict) -> dict:
                 "compile_s": 2.0,
             }
         ],
-        "ppo": [{**ours, "agent": "a"}],
+        # Two training env counts: our PPO at both, Brax's at the first only.
+        "ppo": [
+            {**ours, "agent": "a"},
+            {**ours, "agent": "a", "num_envs": 16, "rate_median": 3 * ours["rate_median"]},
+        ],
         "brax": [{**brax, "agent": "a"}],
     }
     for r in res["ceiling"]:
@@ -300,10 +304,14 @@ def test_derived_ratios_and_render(training_rows, tmp_path):
     assert d["env_vs_ceiling"]["a"] == {"8": 0.25, "16": 0.5}
     assert d["env_vs_ceiling"]["b"] == {"8": 0.1}
     assert d["best"]["a"] == {"num_envs": 16, "rate_median": 1500.0}
-    assert d["ours_vs_brax"]["a"] == pytest.approx(
+    # Ours against Brax's only at the env count both trained at.
+    assert list(d["ours_vs_brax"]["a"]) == ["8"]
+    assert d["ours_vs_brax"]["a"]["8"] == pytest.approx(
         ours["rate_median"] / brax["rate_median"], abs=1e-3
     )
-    assert d["vs_unity"]["ours:a"] == pytest.approx(ours["rate_median"] / 86.8, rel=1e-2)
+    assert d["vs_unity"]["ours:a@8"] == pytest.approx(ours["rate_median"] / 86.8, rel=1e-2)
+    assert d["vs_unity"]["ours:a@16"] == pytest.approx(3 * ours["rate_median"] / 86.8, rel=1e-2)
+    assert d["vs_unity"]["brax:a@8"] == pytest.approx(brax["rate_median"] / 86.8, rel=1e-2)
 
     results = tmp_path / "results"
     results.mkdir()
@@ -320,6 +328,9 @@ def test_derived_ratios_and_render(training_rows, tmp_path):
     assert "failed: MemoryError" in text
     assert "25.0 %" in text and "50.0 %" in text  # share of the physics ceiling
     assert "Unity ML-Agents PPO" in text and "86.8" in text
+    # The training table has a row per trainer and env count; the render redid the ratios.
+    training = text[text.index("#### Training") :]
+    assert training.count("| ours (") == 2 and training.count("| Brax PPO (") == 1
     png = results / "cpu-test-2030-01-02-quick.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
@@ -384,6 +395,9 @@ def test_cli_plans():
     )
     assert custom.num_envs == (8, 16) and custom.sections == ("env", "brax")
     assert custom.env_overrides == (("max_steps", 50),) and custom.scene == "island-small"
+    assert full.train_envs == (256,) and gpu.train_envs == (2048, 8192)
+    trains = run_cli.plan_from_args(parser.parse_args(["--train-envs", "64", "512"]), "cpu")
+    assert trains.train_envs == (64, 512)
     with pytest.raises(SystemExit):
         run_cli.plan_from_args(parser.parse_args(["--env-override", "oops"]), "cpu")
 
