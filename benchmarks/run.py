@@ -124,6 +124,10 @@ def plan_from_args(args: argparse.Namespace, backend: str):
             overrides.append((key, value))
     if overrides:
         repl["env_overrides"] = tuple(overrides)
+    # A plan changed in what it measures is labelled "custom" (its file too); a time limit or a
+    # seed leaves the platform's plan as it is.
+    if set(repl) - {"max_minutes", "seed"}:
+        repl["mode"] = "custom"
     return dataclasses.replace(plan, **repl)
 
 

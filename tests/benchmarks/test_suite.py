@@ -394,6 +394,9 @@ def test_cli_plans():
         "cpu",
     )
     assert custom.num_envs == (8, 16) and custom.sections == ("env", "brax")
+    assert custom.mode == "custom" and full.mode == "full" and quick.mode == "quick"
+    limited = run_cli.plan_from_args(parser.parse_args(["--quick", "--max-minutes", "5"]), "gpu")
+    assert limited.mode == "quick" and limited.max_minutes == 5
     assert custom.env_overrides == (("max_steps", 50),) and custom.scene == "island-small"
     assert full.train_envs == (256,) and gpu.train_envs == (2048, 8192)
     trains = run_cli.plan_from_args(parser.parse_args(["--train-envs", "64", "512"]), "cpu")
