@@ -386,7 +386,8 @@ def plot_result(res: dict, png: Path) -> Path | None:
     min–max as error bars, the training rates as stars (joined where a trainer ran at several env
     counts) and the Unity figure as a line."""
     rows = [r for r in res.get("env", []) if r.get("rate_median")]
-    if not rows:
+    trained = [r for r in res.get("ppo", []) + res.get("brax", []) if r.get("rate_median")]
+    if not rows and not trained:
         return None
     import matplotlib
 
@@ -444,7 +445,6 @@ def plot_result(res: dict, png: Path) -> Path | None:
         ax.axhline(unity, color="grey", linestyle=":", label="Unity ML-Agents PPO (thesis)")
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
-    trained = [r for r in res.get("ppo", []) + res.get("brax", []) if r.get("rate_median")]
     counts = sorted({r["num_envs"] for r in rows + ceil + trained})
     ax.set_xticks(counts, [f"{n:,}" for n in counts])
     ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
