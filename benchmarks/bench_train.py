@@ -45,7 +45,7 @@ import time
 
 import jax
 import numpy as np
-from suite import workloads
+from suite import timing, workloads
 
 from octovox_jax.rl.icm import ICMConfig
 from octovox_jax.rl.networks import NetworkConfig
@@ -207,16 +207,8 @@ def update_split(trainer: PPOTrainer, runner, hp, args) -> dict:
     phases = update_phases(trainer, hp, runner.rng)
 
     def timed(name, fn, *xs):
-        t0 = time.perf_counter()
-        compiled = jax.jit(fn).lower(*xs).compile()
-        compile_s = time.perf_counter() - t0
-        result = jax.block_until_ready(compiled(*xs))  # warm-up
-        wall, cpu = [], []
-        for _ in range(args.repeats):
-            t0, c0 = time.perf_counter(), time.process_time()
-            jax.block_until_ready(compiled(*xs))
-            wall.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
+        compiled, compile_s = timing.compile_program(fn, *xs)
+        result, wall, cpu = timing.time_calls(lambda _: compiled(*xs), None, args.repeats)
         out[f"{name}_s"] = round(float(np.median(wall)), 4)
         out[f"{name}_cpu_s"] = round(float(np.median(cpu)), 4)
         out[f"{name}_compile_s"] = round(compile_s, 2)
