@@ -20,6 +20,7 @@ import numpy as np
 from flax import struct
 
 from octovox_jax.scenes.bank import BOUNDARY, OBJECT0, OBSTACLE, SceneBank
+from octovox_jax.sensors.batching import skip_idle
 from octovox_jax.sensors.raycast import RayAccel, RayConfig, cast_rays, materialize
 
 CHANNELS = ("boundary", "obstacle", "voxel", "object")
@@ -256,7 +257,8 @@ def project_voxels(
     behind the cell ray's first hit. Each voxel gets one int32 key (seen flag, quantized distance,
     slot-voxel index) and one scatter-min per env picks, per cell, the nearest unscanned voxel if
     any registers, else the nearest voxel: one scatter over K * V updates, the cheapest reduction
-    over cells on XLA CPU (docs/grid-sensor.md).
+    over cells on XLA CPU (docs/grid-sensor.md). Batched on XLA CPU, the envs with no live voxel
+    within range skip the projection (``batching.skip_idle``); elsewhere every env computes it.
 
     Args:
         bank: shared scene bank.
@@ -267,13 +269,13 @@ def project_voxels(
         scanned: bool[K, V] voxels already scanned.
         active: bool[K] visible object slots.
         ray_dist: float32[R] first-hit distance of each cell's centre ray (R = n_lat * n_lon).
-        max_range: metres.
+        max_range: metres (a Python number, or an unbatched traced scalar).
         cfg: static sensor settings.
 
     Returns:
         (registered bool[R], unscanned bool[R] an unscanned voxel registered (and voxel vision is
-        on), obj int32[R] slot, vox int32[R] voxel, dist float32[R] metres to that voxel's centre);
-        obj, vox and dist are meaningful where registered.
+        on), obj int32[R] slot, vox int32[R] voxel, dist float32[R] metres to that voxel's
+        centre); where nothing registers obj and vox are -1 and dist 0.
     """
     n_obj, n_vox = scanned.shape
     n_key = n_obj * n_vox
@@ -281,25 +283,66 @@ def project_voxels(
     if levels < 1024:
         limit = (1 << _SEEN_BIT) // 1024
         raise ValueError(f"projected sampling needs K * V <= {limit}, got {n_key}")
+
+    def work(bank, accel, layout, pos, yaw, scanned, active, ray_dist):
+        return _project(bank, accel, layout, pos, yaw, scanned, active, ray_dist, max_range, cfg)
+
+    def busy(bank, accel, layout, pos, yaw, scanned, active, ray_dist):
+        rows = _voxel_rows(bank, accel, layout, pos, scanned, active)
+        return jnp.any(rows.real & (rows.d <= max_range))
+
+    def idle(bank, accel, layout, pos, yaw, scanned, active, ray_dist):
+        none = jnp.zeros(ray_dist.shape, bool)
+        minus = jnp.full(ray_dist.shape, -1, jnp.int32)
+        return none, none, minus, minus, jnp.zeros(ray_dist.shape, jnp.float32)
+
+    return skip_idle(work, busy, idle)(bank, accel, layout, pos, yaw, scanned, active, ray_dist)
+
+
+@struct.dataclass
+class _VoxelRows:
+    """The voxels one projection examines, packed or padded (``RayAccel.pack_*``)."""
+
+    flat: jax.Array | None  # int32[N] slot * V + voxel, -1 for padding (packed only)
+    real: jax.Array  # bool[N] or bool[K, V]: a real voxel of a live slot
+    tol: jax.Array  # metres of depth tolerance (per voxel, or [K, 1])
+    seen: jax.Array  # bool: already scanned
+    rel: tuple[jax.Array, jax.Array, jax.Array]  # offsets of the voxel centres from the sensor
+    d: jax.Array  # their lengths
+
+
+def _voxel_rows(bank, accel, layout, pos, scanned, active, tolerance: float = 0.0) -> _VoxelRows:
+    """The examined voxels' flags and offsets from the sensor at ``pos``."""
+    n_vox = scanned.shape[1]
     live = active & (bank.obj_class[layout] >= 0)  # [K]
-    packed = accel.pack_index.shape[-1] > 0
-    if packed:
+    if accel.pack_index.shape[-1] > 0:
         # The layout's real voxels only (RayAccel.pack_*), in flat (slot, voxel) order.
         flat = accel.pack_index[layout]  # [N], -1: padding
         safe = jnp.maximum(flat, 0)
-        slot = safe // n_vox
-        real = (flat >= 0) & live[slot]
-        tol_v = cfg.depth_tolerance * accel.pack_pitch[layout]  # [N] metres
-        seen_v = scanned.reshape(-1)[safe]
+        real = (flat >= 0) & live[safe // n_vox]
+        tol = tolerance * accel.pack_pitch[layout]  # [N] metres
+        seen = scanned.reshape(-1)[safe]
         vx, vy, vz = (accel.pack_pos[layout, a] for a in range(3))  # [N] each
     else:
+        flat = None
         vox = bank.vox_pos[layout]  # [K, V, 3]
         real = bank.vox_valid[layout] & live[:, None]
-        tol_v = cfg.depth_tolerance * bank.asset_pitch[bank.obj_asset[layout]][:, None]  # [K, 1] m
-        seen_v = scanned
+        tol = tolerance * bank.asset_pitch[bank.obj_asset[layout]][:, None]  # [K, 1] metres
+        seen = scanned
         vx, vy, vz = vox[..., 0], vox[..., 1], vox[..., 2]
     rx, ry, rz = vx - pos[0], vy - pos[1], vz - pos[2]
     d = jnp.sqrt(rx * rx + ry * ry + rz * rz)
+    return _VoxelRows(flat=flat, real=real, tol=tol, seen=seen, rel=(rx, ry, rz), d=d)
+
+
+def _project(bank, accel, layout, pos, yaw, scanned, active, ray_dist, max_range, cfg):
+    """``project_voxels`` for one env, computed whatever its distance to the objects."""
+    n_obj, n_vox = scanned.shape
+    n_key = n_obj * n_vox
+    levels = (1 << _SEEN_BIT) // n_key
+    rows = _voxel_rows(bank, accel, layout, pos, scanned, active, cfg.depth_tolerance)
+    packed = rows.flat is not None
+    (rx, ry, rz), d = rows.rel, rows.d
     cell = _cell_of(rx, ry, rz, d, jnp.cos(yaw), jnp.sin(yaw), cfg)
     if cfg.backface_cos is not None:
         # A voxel whose outward normal faces away is behind its own object's surface; the centre
@@ -324,9 +367,9 @@ def project_voxels(
     # Everything but the depth test written out once, so that the per-voxel geometry (the angle
     # polynomials, the layout's voxel rows) has a single consumer: XLA CPU would otherwise redo
     # it, or copy the rows out per env, for each consumer.
-    cell, d, near = materialize((cell, d, front & (cell >= 0) & real & (d <= max_range)))
-    ok = near & (d <= ray_dist[jnp.maximum(cell, 0)] + tol_v)
-    seen = seen_v | (not cfg.voxel_channel)
+    cell, d, near = materialize((cell, d, front & (cell >= 0) & rows.real & (d <= max_range)))
+    ok = near & (d <= ray_dist[jnp.maximum(cell, 0)] + rows.tol)
+    seen = rows.seen | (not cfg.voxel_channel)
     dq = jnp.minimum(jnp.floor(d * (levels / max_range)).astype(jnp.int32), levels - 1)
     # Ties in distance go to the lower flat index in both layouts (the packed order is the flat
     # order), so the packed and padded projections pick the same voxel.
@@ -339,9 +382,11 @@ def project_voxels(
     registered = best < _NO_KEY
     unscanned = best < (1 << _SEEN_BIT)
     at = jnp.where(registered, (best & ((1 << _SEEN_BIT) - 1)) % n_key, 0)
-    dist = d.reshape(-1)[at]
-    idx = jnp.maximum(flat[at], 0) if packed else at
-    return registered, unscanned, idx // n_vox, idx % n_vox, dist
+    dist = jnp.where(registered, d.reshape(-1)[at], 0.0)
+    idx = jnp.maximum(rows.flat[at], 0) if packed else at
+    obj = jnp.where(registered, idx // n_vox, -1)
+    vox = jnp.where(registered, idx % n_vox, -1)
+    return registered, unscanned, obj, vox, dist
 
 
 def grid_sensor(

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from octovox_jax.scenes.bank import SceneBank
+from octovox_jax.sensors.batching import skip_idle
 from octovox_jax.sensors.raycast import RayAccel, RayConfig, cast_rays, materialize, prefix_sum
 
 
@@ -149,6 +150,27 @@ def scan(
     if n_obj == 0 or n_vox == 0:  # nothing to scan
         return scanned, jnp.zeros(n_obj, jnp.int32)
     p = cfg.success_prob if success_prob is None else success_prob
+    p = jnp.asarray(p, jnp.float32)
+
+    def work(bank, accel, layout, pos, yaw, scanned, active, key, p):
+        return _scan(bank, accel, layout, pos, yaw, scanned, active, key, p, cfg)
+
+    def busy(bank, accel, layout, pos, yaw, scanned, active, key, p):
+        live = active & (bank.obj_class[layout] >= 0)
+        _, centre, reach = _local_volume(bank, layout, pos, yaw, cfg)
+        return jnp.any(_near_objects(bank, accel, layout, live, centre, reach, cfg)[1])
+
+    def idle(bank, accel, layout, pos, yaw, scanned, active, key, p):
+        return scanned, jnp.zeros(n_obj, jnp.int32)
+
+    # Batched on XLA CPU, the envs whose scanner volume meets no object skip the scan (their
+    # result is the idle one exactly); elsewhere every env computes it (batching.skip_idle).
+    return skip_idle(work, busy, idle)(bank, accel, layout, pos, yaw, scanned, active, key, p)
+
+
+def _scan(bank, accel, layout, pos, yaw, scanned, active, key, p, cfg):
+    """``scan`` for one drone, computed whether or not an object meets the volume."""
+    n_obj, n_vox = scanned.shape
     live = active & (bank.obj_class[layout] >= 0)
     p_loc, centre, reach = _local_volume(bank, layout, pos, yaw, cfg)
     sel, sel_ok = _near_objects(bank, accel, layout, live, centre, reach, cfg)
