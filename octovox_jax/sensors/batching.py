@@ -23,12 +23,14 @@ the platform choice only changes speed. ``busy`` may be conservative (true with 
 the last chunk is filled up with further items, busy or not, which ``fn`` computes exactly.
 Unbatched, the function is a ``lax.cond`` on the CPU and ``fn`` elsewhere; under nested vmaps
 (seeds x envs) the inner rule runs once per outer item (the outer vmap batches its loop).
-``disabled()`` turns it off for the functions traced inside it.
+``disabled()`` turns it off for the functions traced inside it, and ``OCTOVOX_SKIP_IDLE=0`` in
+the environment for the whole process (``train.py``, ``eval.py``, the benchmarks).
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Callable, Iterator
 
 import jax
@@ -40,7 +42,10 @@ __all__ = ["disabled", "skip_idle"]
 # Items vmapped together per trip on the CPU (docs/sensors.md has the measurements).
 CHUNK = 64
 
-_enabled = True
+_SWITCH = "OCTOVOX_SKIP_IDLE"
+if os.environ.get(_SWITCH, "1") not in ("0", "1"):
+    raise ValueError(f"{_SWITCH} must be 0 (off) or 1 (on), got {os.environ[_SWITCH]!r}")
+_enabled = os.environ.get(_SWITCH, "1") == "1"
 
 
 @contextlib.contextmanager

@@ -146,3 +146,29 @@ def test_scan_equals_every_env_scanning(island_small):
     assert 0.2 < (newly > 0).mean() < 0.9  # both idle and busy envs
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
+
+
+def test_environment_switch():
+    """OCTOVOX_SKIP_IDLE=0 turns the skip off for the process; any other value than 0 or 1 is a
+    clear error at import."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "from octovox_jax.sensors.batching import skip_idle\n"
+        "fn = lambda x: x\n"
+        "print(skip_idle(fn, fn, fn) is fn)\n"
+    )
+
+    def run(value):
+        env = {**os.environ, "OCTOVOX_SKIP_IDLE": value}
+        return subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+        )
+
+    assert run("0").stdout.strip() == "True"
+    assert run("1").stdout.strip() == "False"
+    bad = run("off")
+    assert bad.returncode != 0
+    assert "OCTOVOX_SKIP_IDLE must be 0 (off) or 1 (on), got 'off'" in bad.stderr
