@@ -10,10 +10,12 @@ both programs are the same (the skip is CPU-only), which this also shows.
 
 The share of busy envs under random actions is not that of a trained agent, which flies near
 objects more: ``--poses object`` times the skipped subsystems alone at poses 1-3 m from an object,
-where every env is busy (the worst case for the skip).
+where every env is busy (the worst case for the skip). ``--train`` times one PPO update of
+``train.py``'s trainer (thesis settings) both ways, alternately.
 
     JAX_PLATFORMS=cpu python benchmarks/bench_skip.py --num-envs 256 2048
     JAX_PLATFORMS=cpu python benchmarks/bench_skip.py --num-envs 1024 --subsystems
+    JAX_PLATFORMS=cpu python benchmarks/bench_skip.py --num-envs 2048 --train --no-env --repeats 2
 
 Saved to ``benchmarks/results/bench_skip-<backend>.json`` (``--out`` to change), with the command
 line (``argv``).
@@ -112,6 +114,47 @@ def env_pair(agent: str, scene: str, num_envs: int, layouts: int, target_s: floa
     }
 
 
+def train_pair(agent: str, scene: str, num_envs: int, layouts: int, repeats: int) -> dict:
+    """One PPO update (the trainer's defaults, as ``train.py`` trains) with and without the skip,
+    timed alternately."""
+    from octovox_jax.rl.ppo import PPOConfig, PPOHParams, PPOTrainer
+
+    base = ov.make(agent, scene=scene, num_layouts=layouts)
+    env = wrap_for_training(base)
+    cfg = PPOConfig(num_envs=num_envs, use_icm=bool(base.config.agent.icm))
+    hp = PPOHParams().as_arrays()
+    programs, compile_s, texts = {}, {}, {}
+    for name in ("skip", "every_env"):
+        trainer = PPOTrainer(env, cfg)
+        runner = jax.block_until_ready(trainer.init_fn(jax.random.PRNGKey(0)))
+        t0 = time.perf_counter()
+        if name == "skip":
+            lowered = trainer.chunk_fn(1).lower(runner, hp)
+        else:
+            with batching.disabled():
+                lowered = trainer.chunk_fn(1).lower(runner, hp)
+        texts[name] = lowered.as_text()
+        compiled = lowered.compile()
+        compile_s[name] = round(time.perf_counter() - t0, 2)
+        programs[name] = ((lambda c, f=compiled: f(c, hp)[0]), runner, cfg.samples_per_update)
+    if texts["skip"] == texts["every_env"]:
+        raise RuntimeError("the two training programs are the same: the switch did not act")
+    rates = _interleaved(programs, repeats)
+    return {
+        "workload": "train",
+        "agent": agent,
+        "scene": scene,
+        "num_envs": num_envs,
+        "samples_per_update": cfg.samples_per_update,
+        "compile_s": compile_s,
+        **rates,
+        "speedup_wall": round(rates["skip"]["rate_median"] / rates["every_env"]["rate_median"], 3),
+        "speedup_cpu": round(
+            rates["skip"]["rate_per_cpu_s"] / rates["every_env"]["rate_per_cpu_s"], 3
+        ),
+    }
+
+
 def subsystem_pairs(agent: str, scene: str, num_envs: int, layouts: int, repeats: int) -> list:
     """The projection and the scanner alone, with and without the skip, at free poses and at
     poses facing an object (every env busy)."""
@@ -194,6 +237,8 @@ def main() -> None:
     p.add_argument("--target-s", type=float, default=2.0, help="seconds one timed call aims at")
     p.add_argument("--repeats", type=int, default=5, help="timed calls of each program")
     p.add_argument("--subsystems", action="store_true", help="also the skipped parts alone")
+    p.add_argument("--train", action="store_true", help="also one PPO update (train.py's)")
+    p.add_argument("--no-env", action="store_true", help="skip the env rows")
     p.add_argument("--out", default=None, help="result file name under benchmarks/results/")
     args = p.parse_args()
     for n in args.num_envs:
@@ -203,9 +248,14 @@ def main() -> None:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
     rows = []
     for n in args.num_envs:
-        row = env_pair(args.agent, args.scene, n, args.num_layouts, args.target_s, args.repeats)
-        print(_line(row), flush=True)
-        rows.append(row)
+        if not args.no_env:
+            row = env_pair(args.agent, args.scene, n, args.num_layouts, args.target_s, args.repeats)
+            print(_line(row), flush=True)
+            rows.append(row)
+        if args.train:
+            row = train_pair(args.agent, args.scene, n, args.num_layouts, args.repeats)
+            print(_line(row), flush=True)
+            rows.append(row)
         if args.subsystems:
             for r in subsystem_pairs(args.agent, args.scene, n, args.num_layouts, args.repeats):
                 print(_line(r), flush=True)
