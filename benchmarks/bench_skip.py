@@ -6,12 +6,12 @@ call): one traced as usual, where the grid sensor's projection and the scanner s
 no object near on XLA CPU, one traced inside ``batching.disabled()``, where every env computes them.
 The timed calls alternate between the two (A B A B ...), so the shared machine's load drifts
 into both alike, and the figure to read is the ratio of the medians, wall and CPU time. On a GPU
-both programs are the same (the skip is CPU-only), which this also shows.
+both programs are the plain vmap (the skip is CPU-only), so the ratio there is noise.
 
 The share of busy envs under random actions is not that of a trained agent, which flies near
-objects more: ``--poses object`` times the skipped subsystems alone at poses 1-3 m from an object,
-where every env is busy (the worst case for the skip). ``--train`` times one PPO update of
-``train.py``'s trainer (thesis settings) both ways, alternately.
+objects more: ``--subsystems`` times the skipped parts alone at free poses and at poses 1-3 m from
+an object, where every env is busy (the worst case for the skip). ``--train`` times one PPO
+update of ``train.py``'s trainer (thesis settings) both ways, alternately.
 
     JAX_PLATFORMS=cpu python benchmarks/bench_skip.py --num-envs 256 2048
     JAX_PLATFORMS=cpu python benchmarks/bench_skip.py --num-envs 1024 --subsystems
@@ -24,6 +24,7 @@ line (``argv``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -67,6 +68,20 @@ def _interleaved(programs: dict, repeats: int) -> dict:
     return {k: _summary(programs[k][2], wall[k], cpu[k]) for k in programs}
 
 
+def _tracing(name: str):
+    """The context a program of variant ``name`` ("skip" or "every_env") is traced in."""
+    return batching.disabled() if name == "every_env" else contextlib.nullcontext()
+
+
+def _ratios(rates: dict) -> dict:
+    """Skip over every-env rates, wall and CPU time."""
+    skip, every = rates["skip"], rates["every_env"]
+    return {
+        "speedup_wall": round(skip["rate_median"] / every["rate_median"], 3),
+        "speedup_cpu": round(skip["rate_per_cpu_s"] / every["rate_per_cpu_s"], 3),
+    }
+
+
 def env_pair(agent: str, scene: str, num_envs: int, layouts: int, target_s: float, repeats: int):
     """The training env's rollout with and without the skip, timed alternately."""
     env = wrap_for_training(ov.make(agent, scene=scene, num_layouts=layouts))
@@ -75,16 +90,10 @@ def env_pair(agent: str, scene: str, num_envs: int, layouts: int, target_s: floa
     key, one = jax.random.PRNGKey(1), jnp.asarray(1, jnp.int32)
     compiled, compile_s = {}, {}
     for name in ("skip", "every_env"):
-        program = workloads._rollout_program(env)
-        if name == "skip":
+        with _tracing(name):
             compiled[name], compile_s[name] = timing.compile_program(
-                program, state, key, one, donate=(0,)
+                workloads._rollout_program(env), state, key, one, donate=(0,)
             )
-        else:
-            with batching.disabled():
-                compiled[name], compile_s[name] = timing.compile_program(
-                    program, state, key, one, donate=(0,)
-                )
     copies = {k: jax.tree.map(jnp.copy, state) for k in compiled}
     step_s = []
     for name, fn in compiled.items():
@@ -106,11 +115,8 @@ def env_pair(agent: str, scene: str, num_envs: int, layouts: int, target_s: floa
         "num_envs": num_envs,
         "steps_per_call": steps,
         "compile_s": {k: round(v, 2) for k, v in compile_s.items()},
-        **{k: v for k, v in rates.items()},
-        "speedup_wall": round(rates["skip"]["rate_median"] / rates["every_env"]["rate_median"], 3),
-        "speedup_cpu": round(
-            rates["skip"]["rate_per_cpu_s"] / rates["every_env"]["rate_per_cpu_s"], 3
-        ),
+        **rates,
+        **_ratios(rates),
     }
 
 
@@ -128,11 +134,8 @@ def train_pair(agent: str, scene: str, num_envs: int, layouts: int, repeats: int
         trainer = PPOTrainer(env, cfg)
         runner = jax.block_until_ready(trainer.init_fn(jax.random.PRNGKey(0)))
         t0 = time.perf_counter()
-        if name == "skip":
+        with _tracing(name):
             lowered = trainer.chunk_fn(1).lower(runner, hp)
-        else:
-            with batching.disabled():
-                lowered = trainer.chunk_fn(1).lower(runner, hp)
         texts[name] = lowered.as_text()
         compiled = lowered.compile()
         compile_s[name] = round(time.perf_counter() - t0, 2)
@@ -148,10 +151,7 @@ def train_pair(agent: str, scene: str, num_envs: int, layouts: int, repeats: int
         "samples_per_update": cfg.samples_per_update,
         "compile_s": compile_s,
         **rates,
-        "speedup_wall": round(rates["skip"]["rate_median"] / rates["every_env"]["rate_median"], 3),
-        "speedup_cpu": round(
-            rates["skip"]["rate_per_cpu_s"] / rates["every_env"]["rate_per_cpu_s"], 3
-        ),
+        **_ratios(rates),
     }
 
 
@@ -182,9 +182,10 @@ def subsystem_pairs(agent: str, scene: str, num_envs: int, layouts: int, repeats
         for part, (fn, args) in cases.items():
             # A fresh vmap per program: jit reuses the trace of a function it has seen, and the
             # switch only acts while tracing.
-            compiled = {"skip": timing.compile_program(jax.vmap(fn), *args)[0]}
-            with batching.disabled():
-                compiled["every_env"] = timing.compile_program(jax.vmap(fn), *args)[0]
+            compiled = {}
+            for name in ("skip", "every_env"):
+                with _tracing(name):
+                    compiled[name] = timing.compile_program(jax.vmap(fn), *args)[0]
             for f in compiled.values():
                 jax.block_until_ready(f(*args))
             t0 = time.perf_counter()
@@ -202,20 +203,8 @@ def subsystem_pairs(agent: str, scene: str, num_envs: int, layouts: int, repeats
                 for k, f in compiled.items()
             }
             rates = _interleaved(programs, repeats)
-            rows.append(
-                {
-                    "workload": part,
-                    "poses": poses,
-                    "num_envs": num_envs,
-                    **rates,
-                    "speedup_wall": round(
-                        rates["skip"]["rate_median"] / rates["every_env"]["rate_median"], 3
-                    ),
-                    "speedup_cpu": round(
-                        rates["skip"]["rate_per_cpu_s"] / rates["every_env"]["rate_per_cpu_s"], 3
-                    ),
-                }
-            )
+            row = {"workload": part, "poses": poses, "num_envs": num_envs, **rates}
+            rows.append({**row, **_ratios(rates)})
     return rows
 
 

@@ -98,7 +98,6 @@ def skip_idle(fn: Callable, busy: Callable, idle: Callable, chunk: int = CHUNK) 
         def compacted(*args):
             is_busy = jax.vmap(busy, in_axes=axes, axis_size=axis_size)(*args)
             out = jax.vmap(idle, in_axes=axes, axis_size=axis_size)(*args)
-            out = jax.tree.map(lambda x: jnp.broadcast_to(x, (axis_size, *x.shape[1:])), out)
             order = jnp.argsort(~is_busy, stable=True).astype(jnp.int32)  # busy items first
             trips = (jnp.sum(is_busy, dtype=jnp.int32) + size - 1) // size
 

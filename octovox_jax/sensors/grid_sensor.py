@@ -277,12 +277,7 @@ def project_voxels(
         on), obj int32[R] slot, vox int32[R] voxel, dist float32[R] metres to that voxel's
         centre); where nothing registers obj and vox are -1 and dist 0.
     """
-    n_obj, n_vox = scanned.shape
-    n_key = n_obj * n_vox
-    levels = (1 << _SEEN_BIT) // n_key
-    if levels < 1024:
-        limit = (1 << _SEEN_BIT) // 1024
-        raise ValueError(f"projected sampling needs K * V <= {limit}, got {n_key}")
+    _key_levels(scanned.size)
 
     def work(bank, accel, layout, pos, yaw, scanned, active, ray_dist):
         return _project(bank, accel, layout, pos, yaw, scanned, active, ray_dist, max_range, cfg)
@@ -297,6 +292,15 @@ def project_voxels(
         return none, none, minus, minus, jnp.zeros(ray_dist.shape, jnp.float32)
 
     return skip_idle(work, busy, idle)(bank, accel, layout, pos, yaw, scanned, active, ray_dist)
+
+
+def _key_levels(n_key: int) -> int:
+    """Distance levels of a projected key for K * V = ``n_key`` voxel slots (at least 1024)."""
+    levels = (1 << _SEEN_BIT) // n_key
+    if levels < 1024:
+        limit = (1 << _SEEN_BIT) // 1024
+        raise ValueError(f"projected sampling needs K * V <= {limit}, got {n_key}")
+    return levels
 
 
 @struct.dataclass
@@ -339,7 +343,7 @@ def _project(bank, accel, layout, pos, yaw, scanned, active, ray_dist, max_range
     """``project_voxels`` for one env, computed whatever its distance to the objects."""
     n_obj, n_vox = scanned.shape
     n_key = n_obj * n_vox
-    levels = (1 << _SEEN_BIT) // n_key
+    levels = _key_levels(n_key)
     rows = _voxel_rows(bank, accel, layout, pos, scanned, active, cfg.depth_tolerance)
     packed = rows.flat is not None
     (rx, ry, rz), d = rows.rel, rows.d

@@ -78,11 +78,20 @@ def test_bad_chunk_is_a_clear_error():
         skip_idle(fn, busy, idle, chunk=0)
 
 
-def _mixed_poses(host, n):
-    """n free poses (mostly far from objects) and n poses 1-3 m from an object, facing it."""
+def _mixed_envs(host, n, rng):
+    """2n envs: n at free poses (mostly far from objects), n 1-3 m from an object facing it, with
+    random scanned masks and active subsets drawn from ``rng``.
+
+    Returns:
+        (layout, pos, yaw, scanned, active), each with a leading axis of 2n.
+    """
     a = free_poses(host, n, seed=5)
     b = object_view_poses(host, n, seed=6)
-    return tuple(jnp.asarray(np.concatenate([u, v])) for u, v in zip(a, b, strict=True))
+    lay, pos, yaw = (jnp.asarray(np.concatenate([u, v])) for u, v in zip(a, b, strict=True))
+    k, v = host.vox_valid.shape[1:]
+    scanned = jnp.asarray(rng.random((2 * n, k, v)) < 0.3)
+    active = jnp.asarray(rng.random((2 * n, k)) < 0.8)
+    return lay, pos, yaw, scanned, active
 
 
 def test_projection_equals_every_env_projecting(island_large):
@@ -90,12 +99,9 @@ def test_projection_equals_every_env_projecting(island_large):
     batched once or twice, with random scanned masks and active subsets."""
     host, bank, accel = island_large
     cfg = grid_lib.GridSensorConfig()
-    lay, pos, yaw = _mixed_poses(host, 48)
     rng = np.random.default_rng(0)
-    k, v = host.vox_valid.shape[1:]
+    lay, pos, yaw, scanned, active = _mixed_envs(host, 48, rng)
     n = lay.shape[0]
-    scanned = jnp.asarray(rng.random((n, k, v)) < 0.3)
-    active = jnp.asarray(rng.random((n, k)) < 0.8)
     ray_dist = jnp.asarray(rng.uniform(1.0, 16.0, (n, cfg.n_lat * cfg.n_lon)).astype(np.float32))
     args = (lay, pos, yaw, scanned, active, ray_dist)
 
@@ -124,12 +130,9 @@ def test_scan_equals_every_env_scanning(island_small):
     traced per-env success probability."""
     host, bank, accel = island_small
     cfg = scan_lib.ScannerConfig()
-    lay, pos, yaw = _mixed_poses(host, 48)
     rng = np.random.default_rng(1)
-    k, v = host.vox_valid.shape[1:]
+    lay, pos, yaw, scanned, active = _mixed_envs(host, 48, rng)
     n = lay.shape[0]
-    scanned = jnp.asarray(rng.random((n, k, v)) < 0.3)
-    active = jnp.asarray(rng.random((n, k)) < 0.8)
     keys = jax.random.split(jax.random.PRNGKey(2), n)
     prob = jnp.asarray(rng.uniform(0.3, 1.0, n).astype(np.float32))
     args = (lay, pos, yaw, scanned, active, keys, prob)
