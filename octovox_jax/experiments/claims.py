@@ -132,7 +132,7 @@ def _result(results: dict[str, dict], name: str) -> dict | None:
     if row is not None and row.same_as:
         name = row.same_as
     r = results.get(name)
-    return None if r is None or r.get("partial") else r
+    return None if r is None or r.get("partial") or r.get("incomplete") else r
 
 
 def per_seed(r: dict, metric: str, source: str = "eval") -> list[float]:

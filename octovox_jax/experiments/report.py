@@ -79,12 +79,39 @@ PLOT_METRIC = {
 
 def load_results(results_dir: str | Path) -> dict[str, dict]:
     """Every ``<row>.json`` under ``results_dir``, by row name (sorted). Seed slices
-    (``<row>.seeds-A-B.json``) are parts of a row, shown once merged into ``<row>.json``."""
+    (``<row>.seeds-A-B.json``) are parts of a row: a row whose slices are not all done yet is
+    shown from the slices it has, marked incomplete (``runner.slices_so_far``)."""
+    from octovox_jax.experiments.runner import slices_so_far
+
     out = {}
     for p in sorted(Path(results_dir).glob("*.json")):
         if ".seeds-" not in p.stem:
             out[p.stem] = json.loads(p.read_text())
-    return out
+    for name in sorted({p.name.split(".seeds-")[0] for p in Path(results_dir).glob("*.seeds-*")}):
+        if name in ROWS and name not in out:
+            r = slices_so_far(ROWS[name], Path(results_dir))
+            if r is not None:
+                out[name] = r
+    return dict(sorted(out.items()))
+
+
+def status_note(r: dict) -> str:
+    """What keeps a result from counting, for its label: training cut off, seeds not yet run."""
+    notes = []
+    inc = r.get("incomplete")
+    if inc:
+        for p in inc["partial_seeds"]:
+            notes.append(
+                f"seed {p['seed']} cut off at {p['env_steps'] / 1e6:.1f}M of "
+                f"{r['total_steps'] / 1e6:.0f}M steps"
+            )
+        if inc["missing_seeds"]:
+            missing = ", ".join(map(str, inc["missing_seeds"]))
+            notes.append(f"{r['seeds']} of {inc['of_seeds']} seeds: seed(s) {missing} not run yet")
+    elif r.get("partial"):
+        steps_done = min((t.get("env_steps") or 0) for t in r["train"]) if r["train"] else 0
+        notes.append(f"partial: {steps_done / 1e6:.1f}M of {r['total_steps'] / 1e6:.0f}M steps")
+    return f" ({'; '.join(notes)})" if notes else ""
 
 
 def _cell(s: dict | None, digits: int) -> str:
@@ -118,9 +145,7 @@ def row_table(results: list[dict], steps: str = "1000", columns=tuple(COLUMNS)) 
             summ, label = r["summary"][first], f"{label} ({first} decisions)"
         if summ is None:
             continue
-        if r.get("partial"):
-            steps_done = min((t.get("env_steps") or 0) for t in r["train"]) if r["train"] else 0
-            label += f" (partial: {steps_done / 1e6:.1f}M of {r['total_steps'] / 1e6:.0f}M steps)"
+        label += status_note(r)
         cells = [label, str(r["seeds"])]
         for _, key, tkey, digits in cols:
             cells.append(_cell(summ.get(key), digits))
@@ -235,7 +260,8 @@ def render(results_dir: str | Path, plots: bool = True) -> str:
         "",
         "A claim is held when every comparison's 95 % interval excludes 0 in the claimed "
         "direction, not held when one excludes 0 the other way, undecided otherwise (one seed "
-        "gives no interval); partial rows (training cut off) do not count.",
+        "gives no interval); partial rows (training cut off) and rows with seeds not yet run "
+        "do not count.",
         "",
         claims_section(results),
         "",
@@ -276,8 +302,18 @@ def render(results_dir: str | Path, plots: bool = True) -> str:
     parts += ["## Where each number comes from", ""]
     for name, r in results.items():
         dev = r.get("device", "?")
+        objs = _per_seed(r, "objects_scanned")
+        seeds = [t.get("seed") for t in r.get("train", [])]
+        if len(seeds) != len(objs) or None in seeds:
+            seeds = list(range(r.get("first_seed", 0), r.get("first_seed", 0) + len(objs)))
+        per_seed = (
+            "; objects scanned per seed: "
+            + ", ".join(f"{o:.2f} (seed {s})" for s, o in zip(seeds, objs, strict=True))
+            if len(objs) > 1
+            else ""
+        )
         parts.append(
-            f"- `{name}`: {dev}, finished {r.get('finished', '?')}; "
+            f"- `{name}`{status_note(r)}: {dev}, finished {r.get('finished', '?')}{per_seed}; "
             + "; ".join(f"`{c}`" for c in r.get("commands", []))
         )
     return "\n".join(parts) + "\n"

@@ -361,51 +361,31 @@ def run_row(
     return "partial" if partial else "done"
 
 
-def slice_results(row: Row, results_dir: Path) -> list[dict]:
-    """The complete (not partial) result records of ``row``'s seed slices, by first seed."""
+def slice_results(row: Row, results_dir: Path, partial: bool = False) -> list[dict]:
+    """The result records of ``row``'s seed slices, by first seed: the complete ones, and with
+    ``partial`` also those whose training was cut off."""
     out = []
     for p in sorted(Path(results_dir).glob(f"{row.name}.seeds-*-*.json")):
         try:
             r = json.loads(p.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        if r.get("row") == row.name and r.get("slice_of") == row.seeds and not r.get("partial"):
-            r["_file"] = p.name
-            out.append(r)
-    return sorted(out, key=lambda r: r["first_seed"])
+        if r.get("row") == row.name and r.get("slice_of") == row.seeds:
+            if partial or not r.get("partial"):
+                r["_file"] = p.name
+                out.append(r)
+    return sorted(out, key=lambda r: (r["first_seed"], bool(r.get("partial"))))
 
 
 # What the slices of one row must share to be merged (the rest is per seed or per call).
 _SLICE_SAME = ("agent", "scene", "total_steps", "num_envs", "train_args", "env_overrides")
 
 
-def merge_slices(row: Row, results_dir: Path, log=print) -> Path | None:
-    """Write ``<row>.json`` from seed-slice results once they cover every seed of ``row``.
-
-    Slices (``run --seed-slice A:B``) train and evaluate some of a row's seeds in their own call,
-    so a row longer than one device call can still be done. The merged record is what one call
-    with every seed would have written: per-seed training records, evaluations and DARPA results
-    in seed order and the summaries over all seeds; ``slices`` names the files it came from and
-    ``device`` every device they ran on. Each slice evaluated its seeds over the same evaluation
-    episodes (one call over all seeds gives each seed its own), so seeds' episodes may repeat
-    across slices. The episode lengths and DARPA tests kept are those every slice evaluated.
-
-    Returns:
-        The merged file, or None while the slices do not yet cover the row (or disagree on the
-        training setup, which is logged).
-    """
-    parts = slice_results(row, results_dir)
-    chain, nxt = [], 0
-    for r in parts:
-        if r["first_seed"] == nxt:
-            chain.append(r)
-            nxt += r["seeds"]
-    if nxt != row.seeds or not chain:
-        return None
-    for k in _SLICE_SAME:
-        if any(r.get(k) != chain[0].get(k) for r in chain):
-            log(f"  [{row.name}] seed slices differ in {k}: not merged")
-            return None
+def combine_slices(row: Row, chain: list[dict]) -> dict[str, Any]:
+    """One record from seed-slice records in seed order (disjoint, sharing ``_SLICE_SAME``):
+    per-seed training records, evaluations and DARPA results in seed order and the summaries
+    over all their seeds. The episode lengths and DARPA tests kept are those every slice
+    evaluated; ``partial`` is true when any slice's training was cut off."""
     steps_keys = [k for k in chain[0]["eval"] if all(k in r["eval"] for r in chain)]
     evals = {}
     for k in steps_keys:
@@ -437,12 +417,12 @@ def merge_slices(row: Row, results_dir: Path, log=print) -> Path | None:
             "summary": darpa_summary(per_seed),
         }
     train = [t for r in chain for t in r["train"]]
-    record = {
+    return {
         **{k: v for k, v in chain[0].items() if k != "_file"},
-        "seeds": row.seeds,
-        "first_seed": 0,
+        "seeds": sum(r["seeds"] for r in chain),
+        "first_seed": chain[0]["first_seed"],
         "slice_of": None,
-        "partial": False,
+        "partial": any(r.get("partial") for r in chain),
         "slices": [r["_file"] for r in chain],
         "commands": [c for r in chain for c in r["commands"]],
         "device": " + ".join(dict.fromkeys(r["device"] for r in chain)),
@@ -453,12 +433,75 @@ def merge_slices(row: Row, results_dir: Path, log=print) -> Path | None:
         "summary": summarize_row(row, evals, train),
         "darpa": darpa,
     }
+
+
+def merge_slices(row: Row, results_dir: Path, log=print) -> Path | None:
+    """Write ``<row>.json`` from seed-slice results once they cover every seed of ``row``.
+
+    Slices (``run --seed-slice A:B``) train and evaluate some of a row's seeds in their own call,
+    so a row longer than one device call can still be done. The merged record is what one call
+    with every seed would have written (``combine_slices``); ``slices`` names the files it came
+    from and ``device`` every device they ran on. Each slice evaluated its seeds over the same
+    evaluation episodes (one call over all seeds gives each seed its own), so seeds' episodes may
+    repeat across slices.
+
+    Returns:
+        The merged file, or None while the slices do not yet cover the row (or disagree on the
+        training setup, which is logged).
+    """
+    parts = slice_results(row, results_dir)
+    chain, nxt = [], 0
+    for r in parts:
+        if r["first_seed"] == nxt:
+            chain.append(r)
+            nxt += r["seeds"]
+    if nxt != row.seeds or not chain:
+        return None
+    for k in _SLICE_SAME:
+        if any(r.get(k) != chain[0].get(k) for r in chain):
+            log(f"  [{row.name}] seed slices differ in {k}: not merged")
+            return None
+    record = {**combine_slices(row, chain), "first_seed": 0}
     out = result_path(row, results_dir)
     tmp = out.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(record, indent=1, allow_nan=False, default=_json_default))
     os.replace(tmp, out)
     log(f"  [{row.name}] merged {len(chain)} seed slices into {out}")
     return out
+
+
+def slices_so_far(row: Row, results_dir: Path) -> dict[str, Any] | None:
+    """What a row's seed slices add up to before they are merged: the slices that share the
+    first slice's training setup, one per seed range (a complete slice before a partial one of
+    the same seeds), combined, with ``incomplete`` listing the seeds not yet run and the seeds
+    whose training was cut off. For the report only: such a record never counts for a claim.
+
+    Returns:
+        None when the row has no slice result, or is already merged.
+    """
+    if result_path(row, results_dir).exists():
+        return None
+    parts = slice_results(row, results_dir, partial=True)
+    if not parts:
+        return None
+    chain: list[dict] = []
+    covered: set[int] = set()
+    for r in parts:
+        seeds = set(range(r["first_seed"], r["first_seed"] + r["seeds"]))
+        same = all(r.get(k) == parts[0].get(k) for k in _SLICE_SAME)
+        if same and not seeds & covered:
+            chain.append(r)
+            covered |= seeds
+    cut = [
+        (t["seed"], t.get("env_steps") or 0) for r in chain if r.get("partial") for t in r["train"]
+    ]
+    record = combine_slices(row, chain)
+    record["incomplete"] = {
+        "missing_seeds": sorted(set(range(row.seeds)) - covered),
+        "partial_seeds": [{"seed": s, "env_steps": n} for s, n in cut],
+        "of_seeds": row.seeds,
+    }
+    return record
 
 
 def export_policies(row: Row, run_dir: Path, dest: Path) -> list[Path]:

@@ -116,3 +116,42 @@ def test_bad_seed_slice_is_one_line(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert code == 2 and msg in err and "\n" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_report_shows_slices_before_they_cover_the_row(tmp_path):
+    row = rows.get_row(ROW)
+    _write(tmp_path, row, 2, [0.0])
+    # Seed 0: a partial slice, then the complete rerun of the same seed; a slice of another
+    # training budget is left out.
+    cut = _slice_record(row, 0, [5.0])
+    cut["partial"] = True
+    cut["train"][0]["env_steps"] = 28_049_408
+    (tmp_path / f"{ROW}.seeds-0-1.json").write_text(json.dumps(cut))
+    _write(tmp_path, row, 1, [9.0], total_steps=1000)
+    r = report.load_results(tmp_path)[ROW]
+    assert r["incomplete"] == {
+        "missing_seeds": [1],
+        "partial_seeds": [{"seed": 0, "env_steps": 28_049_408}],
+        "of_seeds": 3,
+    }
+    assert r["partial"] and r["seeds"] == 2 and [t["seed"] for t in r["train"]] == [0, 2]
+    assert [s["objects_scanned"] for s in r["eval"]["1000"]["per_seed"]] == [5.0, 0.0]
+    assert r["summary"]["1000"]["objects_scanned"]["mean"] == 2.5
+    note = report.status_note(r)
+    assert "seed 0 cut off at 28.0M of 30M steps" in note and "seed(s) 1 not run yet" in note
+    text = report.render(tmp_path, plots=False)
+    assert f"`{ROW}`{note} | 2 |" in text
+    assert "5.00 (seed 0), 0.00 (seed 2)" in text
+    assert runner.merge_slices(row, tmp_path, log=lambda s: None) is None
+    # Claims never count it.
+    from octovox_jax.experiments.claims import _result
+
+    assert _result(report.load_results(tmp_path), ROW) is None
+    # Once seeds 0 and 1 are complete the slices merge and the row is no longer incomplete.
+    _write(tmp_path, row, 0, [4.0])
+    _write(tmp_path, row, 1, [2.0])
+    assert runner.merge_slices(row, tmp_path, log=lambda s: None) is not None
+    r = report.load_results(tmp_path)[ROW]
+    assert "incomplete" not in r and not r["partial"]
+    assert [s["objects_scanned"] for s in r["eval"]["1000"]["per_seed"]] == [4.0, 2.0, 0.0]
+    assert _result(report.load_results(tmp_path), ROW) == r
