@@ -24,7 +24,7 @@ PACKAGE = "octovox_jax"
 # and the layers below it, never one above. A new subpackage or top-level module goes in here.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("_mjx_import",),  # imported first by the packages that use MJX; imports nothing
-    ("api",),  # the env/trainer contract that both env and rl import; imports neither
+    ("api", "hoist"),  # the env/trainer contract, and jit with arrays as arguments: import neither
     ("scenes",),
     ("physics", "sensors"),
     ("maps", "semantics"),

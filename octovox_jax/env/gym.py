@@ -37,6 +37,7 @@ except ImportError as err:  # pragma: no cover - exercised in a subprocess by th
 from octovox_jax.api import TRUNCATION, step_report
 from octovox_jax.env.env import OctovoxEnv, make_env
 from octovox_jax.env.wrappers import wrap_for_training
+from octovox_jax.hoist import hoisted_jit
 
 ID_PREFIX = "octovox/"
 ID_VERSION = "-v0"
@@ -84,8 +85,8 @@ class OctovoxGymEnv(gymnasium.Env):
         self.octovox = env if env is not None else make_env(agent, scene, **overrides)
         self.action_space, self.observation_space = _spaces(self.octovox)
         self.max_episode_steps = self.octovox.config.episode.max_steps
-        self._reset = jax.jit(self.octovox.reset)
-        self._step = jax.jit(self.octovox.step)
+        self._reset = hoisted_jit(self.octovox.reset)
+        self._step = hoisted_jit(self.octovox.step)
         self.state = None  # the brax State of the current episode (device arrays)
 
     def reset(
@@ -172,8 +173,8 @@ class OctovoxVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.max_episode_steps = self.octovox.config.episode.max_steps
-        self._reset = jax.jit(self.batched.reset)
-        self._step = jax.jit(self.batched.step)
+        self._reset = hoisted_jit(self.batched.reset)
+        self._step = hoisted_jit(self.batched.step)
         self.state = None  # the batched brax State (device arrays, leaves [num_envs, ...])
 
     def reset(

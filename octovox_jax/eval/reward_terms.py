@@ -20,6 +20,7 @@ import numpy as np
 from octovox_jax.env.config import REWARD_PROFILES, REWARD_TERMS, reward_params
 from octovox_jax.env.env import make_env
 from octovox_jax.env.wrappers import AutoResetWrapper
+from octovox_jax.hoist import hoisted_jit
 
 
 def term_magnitudes(
@@ -50,7 +51,7 @@ def term_magnitudes(
         _, mags = jax.lax.scan(one, state, jax.random.split(k_act, decisions))
         return mags.mean(axis=(0, 1))  # [T]
 
-    run = jax.jit(rollout)
+    run = hoisted_jit(rollout)
     key = jax.random.PRNGKey(seed)
     out = {}
     for profile in REWARD_PROFILES:

@@ -28,6 +28,7 @@ from brax.envs.wrappers.training import VmapWrapper
 from flax import struct
 
 from octovox_jax.env.env import OctovoxEnv, OctovoxState
+from octovox_jax.hoist import hoisted_jit
 from octovox_jax.maps import octree as octree_lib
 from octovox_jax.rl import acting
 
@@ -150,8 +151,9 @@ class Evaluator:
         self.chunk = min(cfg.chunk, self.max_steps)
         # The episodes side by side, without auto-reset (an episode that ends is frozen).
         self.batched_env = VmapWrapper(env)
-        self._reset = jax.jit(self._reset_fn)
-        self._chunk = jax.jit(self._chunk_fn)
+        # The env's scene bank goes in as arguments, not program constants (hoist.hoisted_jit).
+        self._reset = hoisted_jit(self._reset_fn)
+        self._chunk = hoisted_jit(self._chunk_fn)
 
     def _reset_fn(self, key: jax.Array) -> Carry:
         k_env, k_pol = jax.random.split(key)
@@ -257,7 +259,7 @@ class Evaluator:
         t_len = min(done_dec, self.max_steps)
         log = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0)[:t_len], *logs)
         core = carry.state.pipeline_state
-        metrics = jax.device_get(jax.jit(jax.vmap(env.episode_metrics))(core))
+        metrics = jax.device_get(hoisted_jit(jax.vmap(env.episode_metrics))(core))
         trace = jax.device_get(jax.tree_util.tree_map(lambda x: x[cfg.trace_episode], core))
         return RolloutResult(
             log=log,

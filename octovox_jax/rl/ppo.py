@@ -33,6 +33,7 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 from octovox_jax.api import step_report
+from octovox_jax.hoist import hoisted_jit
 from octovox_jax.rl import acting
 from octovox_jax.rl.gae import compute_gae, normalize_advantages
 from octovox_jax.rl.icm import ICM, ICMConfig, icm_loss, intrinsic_rewards
@@ -225,12 +226,12 @@ class PPOTrainer:
         self.icm = ICM(cfg.icm, self.action_size) if cfg.use_icm else None
         self._chunk_cache: dict[tuple[int, bool], Any] = {}
         spec = self._runner_spec()
-        self.init_fn = jax.jit(self._sharded(self.init, (P(),), spec))
-        self.seeds_init_fn = jax.jit(
+        self.init_fn = self._jit(self._sharded(self.init, (P(),), spec))
+        self.seeds_init_fn = self._jit(
             self._sharded(jax.vmap(self.init), (P(),), self._runner_spec(seeds=True))
         )
-        self.step_fn = jax.jit(self._sharded(self.update, (spec, P()), (spec, P())))
-        self.train_fn = jax.jit(self._sharded(self.train, (P(), P()), (spec, P())))
+        self.step_fn = self._jit(self._sharded(self.update, (spec, P()), (spec, P())))
+        self.train_fn = self._jit(self._sharded(self.train, (P(), P()), (spec, P())))
 
     # ------------------------------------------------------------------------------------------
     # Device plumbing
@@ -251,6 +252,12 @@ class PPOTrainer:
             rng=P(),
             update_step=P(),
         )
+
+    def _jit(self, fn):
+        """On one device, jit with the env's scene bank as arguments, not program constants
+        (``hoist.hoisted_jit``); over a mesh, plain jit (the bank is then replicated as a
+        constant of the sharded program)."""
+        return hoisted_jit(fn) if self.mesh is None else jax.jit(fn)
 
     def _sharded(self, fn, in_specs, out_specs):
         if self.mesh is None:
@@ -273,7 +280,7 @@ class PPOTrainer:
             if seeds:
                 fn = jax.vmap(fn, in_axes=(0, None))
             spec = self._runner_spec(seeds)
-            self._chunk_cache[num_updates, seeds] = jax.jit(
+            self._chunk_cache[num_updates, seeds] = self._jit(
                 self._sharded(fn, (spec, P()), (spec, P()))
             )
         return self._chunk_cache[num_updates, seeds]

@@ -26,6 +26,7 @@ from brax.envs.base import Env, State
 from flax import struct
 
 from octovox_jax.api import step_report
+from octovox_jax.hoist import hoisted_jit
 from octovox_jax.rl import acting
 from octovox_jax.rl.acting import squashed_sample
 from octovox_jax.rl.networks import NetworkBody, NetworkConfig, dense, example_obs
@@ -196,10 +197,11 @@ class SACTrainer:
         self.q = QNetwork(cfg.network)
         self.v = VNetwork(cfg.network)
         self._chunk_cache: dict[tuple[int, bool], Any] = {}
-        self.init_fn = jax.jit(self.init)
-        self.seeds_init_fn = jax.jit(jax.vmap(self.init))
-        self.step_fn = jax.jit(self.update)
-        self.train_fn = jax.jit(self.train)
+        # The env's scene bank goes in as arguments, not program constants (hoist.hoisted_jit).
+        self.init_fn = hoisted_jit(self.init)
+        self.seeds_init_fn = hoisted_jit(jax.vmap(self.init))
+        self.step_fn = hoisted_jit(self.update)
+        self.train_fn = hoisted_jit(self.train)
 
     # ------------------------------------------------------------------------------------------
     # Init
@@ -466,7 +468,7 @@ class SACTrainer:
             fn = functools.partial(self.run, num_updates=num_updates)
             if seeds:
                 fn = jax.vmap(fn, in_axes=(0, None))
-            self._chunk_cache[num_updates, seeds] = jax.jit(fn)
+            self._chunk_cache[num_updates, seeds] = hoisted_jit(fn)
         return self._chunk_cache[num_updates, seeds]
 
     def policy_action(self, params: dict, obs) -> jax.Array:
