@@ -103,10 +103,11 @@ def main() -> None:
                 row = one_run(args, flag, os.path.join(tmp, f"{name}-{r}"))
                 rows[name].append(row)
                 print(
-                    f"{name:9s} run {r}: build {row['init_s']:.1f} s, compile {row['compile_s']:.1f}"
-                    f" s, peak RSS {row['peak_rss_gb']:.2f} GB, train wall {row['train_wall_s']:.1f}"
-                    f" s; eval compile {row['eval']['compile_s']:.1f} s, eval wall "
-                    f"{row['eval_wall_s']:.1f} s",
+                    f"{name:9s} run {r}: build {row['init_s']:.1f} s, "
+                    f"compile {row['compile_s']:.1f} s, peak RSS {row['peak_rss_gb']:.2f} GB, "
+                    f"train wall {row['train_wall_s']:.1f} s; "
+                    f"eval compile {row['eval']['compile_s']:.1f} s, "
+                    f"eval wall {row['eval_wall_s']:.1f} s",
                     flush=True,
                 )
     same = all(
