@@ -151,9 +151,11 @@ class Evaluator:
         self.chunk = min(cfg.chunk, self.max_steps)
         # The episodes side by side, without auto-reset (an episode that ends is frozen).
         self.batched_env = VmapWrapper(env)
-        # The env's scene bank goes in as arguments, not program constants (hoist.hoisted_jit).
-        self._reset = hoisted_jit(self._reset_fn)
-        self._chunk = hoisted_jit(self._chunk_fn)
+        # Every array the policy and the env close over (the scene bank, the actors' parameters)
+        # goes in as an argument, not a program constant (hoist.hoisted_jit): the program is then
+        # the same for every checkpoint of an agent, so a persistent compile cache serves them all.
+        self._reset = hoisted_jit(self._reset_fn, min_bytes=1)
+        self._chunk = hoisted_jit(self._chunk_fn, min_bytes=1)
 
     def _reset_fn(self, key: jax.Array) -> Carry:
         k_env, k_pol = jax.random.split(key)

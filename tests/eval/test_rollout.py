@@ -292,3 +292,29 @@ def test_video_3d_view_and_top_down_map_fallback(rolled, env, tmp_path, monkeypa
     msg = video.try_render(result, tmp_path / "none.gif", seconds=2.0, view="3d")
     assert msg.startswith("video skipped: no OpenGL backend") and "\n" not in msg
     assert not (tmp_path / "none.gif").exists()
+
+
+def test_the_program_does_not_depend_on_the_policys_parameters(env):
+    """Two policies that differ only in the values of the arrays they close over lower to the same
+    program text, so one persistent-cache entry serves every checkpoint of an agent."""
+    import jax.numpy as jnp
+
+    from octovox_jax.eval.rollout import Evaluator
+
+    def policy_with(seed: int):
+        w = jnp.asarray(np.random.default_rng(seed).normal(size=(E, 4)).astype(np.float32))
+
+        def policy(obs, core, key):
+            return jnp.tanh(w + 0.1 * jax.random.normal(key, (E, 4)))
+
+        return policy
+
+    cfg = RolloutConfig(num_episodes=E, seed=0, chunk=4)
+    texts, actions = [], []
+    for seed in (0, 1):
+        ev = Evaluator(env, policy_with(seed), cfg, max_steps=8)
+        carry = ev._reset(jax.random.PRNGKey(0))
+        texts.append(ev._chunk.lower(carry).as_text())
+        actions.append(np.asarray(ev._chunk(carry)[0].state.pipeline_state.drone.pos))
+    assert texts[0] == texts[1]
+    assert not np.array_equal(actions[0], actions[1])  # the parameters still act
