@@ -66,6 +66,9 @@ class _Entry:
             )
             return jax.tree_util.tree_unflatten(out_tree, out)
 
+        # Named after the function, as jax.jit would name the program (cache files, profiles).
+        inner = getattr(fun, "func", fun)  # functools.partial
+        run.__name__ = run.__qualname__ = getattr(inner, "__name__", "hoisted")
         self.jitted = jax.jit(run, **jit_kwargs)
 
 
