@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gzip
 import json
 import os
 import platform
@@ -45,7 +46,7 @@ import time
 
 import jax
 import numpy as np
-from suite import timing, workloads
+from suite import profile, timing, workloads
 
 from octovox_jax.rl.icm import ICMConfig
 from octovox_jax.rl.networks import NetworkConfig
@@ -55,6 +56,24 @@ from octovox_jax.rl.testing import PointMassConfig, PointMassEnv
 
 RESULTS = os.path.join(os.path.dirname(__file__), "results")
 THESIS_BUDGET = 30_000_000  # env steps of the thesis' runs
+# The jax.named_scope labels of an update (rl/ppo.py, env/env.py, env/wrappers.py) a profile
+# groups device time by.
+PROFILE_SCOPES = (
+    "rollout",
+    "policy",
+    "physics",
+    "scanner",
+    "octree",
+    "reward",
+    "metrics",
+    "fan",
+    "detector",
+    "auto_reset",
+    "advantages",
+    "icm",
+    "learner",
+    "ppo",
+)
 
 
 def peak_rss_gb() -> float:
@@ -115,10 +134,16 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
         "observation_size": {k: list(v) for k, v in env.observation_size.items()},
         "updates_per_chunk": args.chunk,
     }
+    out["num_seeds"] = args.num_seeds
     t0 = time.perf_counter()
-    runner = jax.block_until_ready(trainer.init_fn(jax.random.PRNGKey(args.seed)))
+    if args.num_seeds > 1:  # seeds vmapped in one program, as train.py --num-seeds
+        keys = jax.random.split(jax.random.PRNGKey(args.seed), args.num_seeds)
+        runner = jax.block_until_ready(trainer.seeds_init_fn(keys))
+        chunk = trainer.seeds_chunk_fn(args.chunk)
+    else:
+        runner = jax.block_until_ready(trainer.init_fn(jax.random.PRNGKey(args.seed)))
+        chunk = trainer.chunk_fn(args.chunk)
     out["init_compile_and_run_s"] = round(time.perf_counter() - t0, 2)
-    chunk = trainer.chunk_fn(args.chunk)
     t0, c0 = time.perf_counter(), time.process_time()
     compiled = chunk.lower(runner, hp).compile()
     out["chunk_compile_s"] = round(time.perf_counter() - t0, 2)
@@ -140,7 +165,7 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
         print(f"  call {i}: {time.perf_counter() - t0:.1f} s", flush=True)
-    steps = args.chunk * cfg.samples_per_update
+    steps = args.chunk * cfg.samples_per_update * args.num_seeds
     w, c = float(np.median(wall)), float(np.median(cpu))
     rate = steps / w
     out.update(
@@ -149,13 +174,17 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
         train_steps_per_s=round(rate, 1),
         train_steps_per_cpu_s=round(steps / c, 1),
         peak_rss_gb_after_training=round(peak_rss_gb(), 3),
-        last_episode_return=float(np.asarray(metrics["episode/return"])[-1]),
+        last_episode_return=float(np.mean(np.asarray(metrics["episode/return"])[..., -1])),
         steps_in_10_min=int(rate * 600),
         thesis_budget_hours=round(THESIS_BUDGET / rate / 3600, 2),
     )
+    if args.profile:
+        out["profile"] = profile_update(compiled, runner, hp, steps, cfg.num_envs, args)
     if args.env_only:
         out.update(env_only_steps_per_s(env, cfg.num_envs, cfg.rollout_length, args.repeats))
-    if args.split:
+    if args.split and args.num_seeds > 1:
+        print("  --split times one seed's phases: skipped with --num-seeds > 1", flush=True)
+    elif args.split:
         out["split"] = update_split(trainer, runner, hp, args)
         if args.env_only:
             env_s = cfg.samples_per_update / out["env_only_steps_per_s"]
@@ -170,6 +199,28 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
         f" GB  30M steps: {out['thesis_budget_hours']:.2f} h",
         flush=True,
     )
+    return out
+
+
+def profile_update(compiled, runner, hp, steps: int, num_envs: int, args) -> dict:
+    """Device time of ``args.profile_calls`` update chunks per named scope (``suite.profile``);
+    the trace is kept under ``args.profile``."""
+    trace_dir = os.path.join(args.profile, f"B{num_envs}-S{args.num_seeds}")
+    _, walls = profile.profile_calls(
+        lambda r: compiled(r, hp)[0], runner, args.profile_calls, trace_dir
+    )
+    hlo = compiled.as_text()
+    with gzip.open(os.path.join(trace_dir, "update.hlo.txt.gz"), "wt") as f:
+        f.write(hlo)  # the op names behind the trace, for another look at it later
+    out = profile.scope_times(trace_dir, hlo, PROFILE_SCOPES)
+    out["trace_dir"] = trace_dir
+    out["traced_call_wall_s"] = [round(w, 4) for w in walls]
+    out["traced_steps_per_s"] = round(steps / float(np.median(walls)), 1)
+    out["shares_top_level"] = profile.rollup(out["scopes"], 1)
+    out["shares_two_levels"] = profile.rollup(out["scopes"], 2)
+    print(f"  profile ({out['events']} device events, {out['device_s']:.3f} s):", flush=True)
+    for name, share in out["shares_two_levels"].items():
+        print(f"    {name:<28} {100 * share:5.1f} %", flush=True)
     return out
 
 
@@ -286,6 +337,16 @@ def main() -> None:
         action="store_true",
         help="also time the update's phases as programs of their own",
     )
+    ap.add_argument(
+        "--num-seeds", type=int, default=1, help="seeds vmapped in one program (train.py's)"
+    )
+    ap.add_argument(
+        "--profile",
+        default=None,
+        metavar="DIR",
+        help="also trace --profile-calls chunks into DIR and report device time per named scope",
+    )
+    ap.add_argument("--profile-calls", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()

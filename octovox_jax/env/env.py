@@ -489,7 +489,8 @@ class OctovoxEnv(Env):
         scan = self._scan_phase(core, drone, k_scan, params)
         maps = self._maps_phase(core, drone.pos, scan.active)
         hits = self._collision_phase(core, contact)
-        paid = self._reward_phase(core, drone, action, scan, maps, hits, params)
+        with jax.named_scope("reward"):
+            paid = self._reward_phase(core, drone, action, scan, maps, hits, params)
         steps, done, trunc = self._termination_phase(core, scan, hits)
         sums = self._accumulate(core, paid, maps, hits, invalid)
         core = core.replace(

@@ -344,13 +344,14 @@ class PPOTrainer:
         cfg, ac, policy = self.cfg, self.ac, self.policy
 
         def act(obs, step_key):
-            stored = encode_obs(as_obs_dict(obs), cfg.image_dtype)
-            seen = decode_obs(stored)  # the policy acts on what the buffer keeps
-            noise = self._local_slice(
-                jax.random.normal(step_key, (cfg.num_envs, self.action_size), jnp.float32)
-            )
-            env_action, action, log_prob = policy.sample(params["actor"], seen, noise)
-            return env_action, (stored, action, log_prob, ac.value(params, seen))
+            with jax.named_scope("policy"):
+                stored = encode_obs(as_obs_dict(obs), cfg.image_dtype)
+                seen = decode_obs(stored)  # the policy acts on what the buffer keeps
+                noise = self._local_slice(
+                    jax.random.normal(step_key, (cfg.num_envs, self.action_size), jnp.float32)
+                )
+                env_action, action, log_prob = policy.sample(params["actor"], seen, noise)
+                return env_action, (stored, action, log_prob, ac.value(params, seen))
 
         def observe(carry, tr: acting.Transition):
             nxt = tr.next_state
@@ -429,9 +430,10 @@ class PPOTrainer:
             # No curiosity before the ICM has been trained once (ML-Agents' _has_updated_once),
             # none across an auto-reset.
             trained = (runner.update_step > 0).astype(jnp.float32)
-            r_int = intrinsic_rewards(
-                self.icm, runner.icm_params, ro.obs, ro.actions, hp.icm_strength
-            )
+            with jax.named_scope("icm"):
+                r_int = intrinsic_rewards(
+                    self.icm, runner.icm_params, ro.obs, ro.actions, hp.icm_strength
+                )
             r_int = r_int * (1.0 - ro.dones) * trained
             # ignore_done: every episode end bootstraps the curiosity value like a truncation.
             adv_i, ret_i = compute_gae(
@@ -497,24 +499,26 @@ class PPOTrainer:
         """One gradient step of the policy and critic (and of the ICM) on minibatch ``mb``."""
         cfg = self.cfg
         params, opt_state, icm_params, icm_opt_state = carry
-        (_, aux), grads = jax.value_and_grad(self._ppo_loss, has_aux=True)(
-            params, mb, beta, clip_eps, hp
-        )
-        grads = self._pmean(grads)
-        grads, grad_norm = clip_by_global_norm(grads, hp.max_grad_norm)
-        params, opt_state = adam_update(grads, opt_state, params, lr, cfg.adam)
+        with jax.named_scope("ppo"):
+            (_, aux), grads = jax.value_and_grad(self._ppo_loss, has_aux=True)(
+                params, mb, beta, clip_eps, hp
+            )
+            grads = self._pmean(grads)
+            grads, grad_norm = clip_by_global_norm(grads, hp.max_grad_norm)
+            params, opt_state = adam_update(grads, opt_state, params, lr, cfg.adam)
         aux["losses/grad_norm"] = grad_norm
         if self.icm is not None:
-            count = self._pmean(jnp.sum(mb.valid))
-            (_, (fwd, inv)), icm_grads = jax.value_and_grad(
-                functools.partial(icm_loss, self.icm), has_aux=True
-            )(icm_params, mb.obs, mb.next_obs, mb.actions, mb.valid, count)
-            icm_grads = self._pmean(icm_grads)
-            icm_params, icm_opt_state = adam_update(
-                icm_grads, icm_opt_state, icm_params, hp.icm_learning_rate, cfg.adam
-            )
-            aux["icm/forward_loss"] = fwd
-            aux["icm/inverse_loss"] = inv
+            with jax.named_scope("icm"):
+                count = self._pmean(jnp.sum(mb.valid))
+                (_, (fwd, inv)), icm_grads = jax.value_and_grad(
+                    functools.partial(icm_loss, self.icm), has_aux=True
+                )(icm_params, mb.obs, mb.next_obs, mb.actions, mb.valid, count)
+                icm_grads = self._pmean(icm_grads)
+                icm_params, icm_opt_state = adam_update(
+                    icm_grads, icm_opt_state, icm_params, hp.icm_learning_rate, cfg.adam
+                )
+                aux["icm/forward_loss"] = fwd
+                aux["icm/inverse_loss"] = inv
         return (params, opt_state, icm_params, icm_opt_state), aux
 
     def _learn(
@@ -567,11 +571,15 @@ class PPOTrainer:
         """One PPO update: rollout, rewards and GAE, epochs of minibatch steps."""
         hp = hp.as_arrays()
         rng, k_rollout, k_learn = jax.random.split(runner.rng, 3)
-        env_state, ro, metrics = self._rollout(runner.params, runner.env_state, k_rollout)
+        # Named scopes: a profile (benchmarks/bench_train.py --profile) groups device time by them.
+        with jax.named_scope("rollout"):
+            env_state, ro, metrics = self._rollout(runner.params, runner.env_state, k_rollout)
         env_steps, lr, beta, clip_eps = self._schedules(runner.update_step, hp)
-        advantage, returns = self._advantages(runner, ro, hp, metrics)
-        data = self._batch(ro, advantage, returns)
-        carry, aux = self._learn(runner, data, k_learn, lr, beta, clip_eps, hp)
+        with jax.named_scope("advantages"):
+            advantage, returns = self._advantages(runner, ro, hp, metrics)
+            data = self._batch(ro, advantage, returns)
+        with jax.named_scope("learner"):
+            carry, aux = self._learn(runner, data, k_learn, lr, beta, clip_eps, hp)
         params, opt_state, icm_params, icm_opt_state = carry
 
         metrics.update({k: self._pmean(jnp.mean(v)) for k, v in aux.items()})
