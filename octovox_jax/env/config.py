@@ -149,6 +149,11 @@ THESIS_SMALL_SIDE = 32.0  # m: scenes no wider than this count as the thesis' sm
 # to the thesis' Table 4.5 (not a formula the thesis states), see ``f1_thesis``.
 F1_THESIS_OBJECTS = 3.6
 F1_THESIS_VOLUME = 724.0
+# The thesis' Unity agents wrote their running counts (objects scanned, voxels scanned, leaves
+# visited) to TensorBoard every 60 decisions (``m_TBStatsInterval``), and ML-Agents' StatsRecorder
+# averages the values of a summary period: the thesis' "(Average) Total Objects Scanned" and leaf
+# counts are these averages, not end-of-episode counts (the ``*_logged`` metrics, docs/rewards.md).
+UNITY_STATS_INTERVAL = 60  # decisions
 
 
 def thesis_leaf_count(size: tuple[float, float, float], leaf: float) -> float:

@@ -36,6 +36,7 @@ from octovox_jax.env.agents import AgentConfig, parse_agent
 from octovox_jax.env.config import (
     F1_THESIS_OBJECTS,
     F1_THESIS_VOLUME,
+    UNITY_STATS_INTERVAL,
     REWARD_TERMS,
     EnvParams,
     EpisodeConfig,
@@ -137,6 +138,13 @@ class EpisodeSums:
     target_steps: jax.Array  # f32[] decisions that had a target (normalizes the errors)
     collisions: jax.Array  # f32[] penalized collisions
     invalid_actions: jax.Array  # f32[] decisions whose action had NaN/inf or was out of [-1, 1]
+    height: jax.Array  # f32[] sum of the drone's height above the ground (m)
+    # The running counts as the thesis' Unity agents logged them: sampled every
+    # UNITY_STATS_INTERVAL decisions (at decisions 0, 60, 120, ...).
+    logged_samples: jax.Array  # f32[] samples taken
+    logged_objects: jax.Array  # f32[] sum of the sampled objects-scanned counts
+    logged_voxels: jax.Array  # f32[] sum of the sampled voxels-scanned counts
+    logged_leaves: jax.Array  # f32[] sum of the sampled leaves-visited counts
 
 
 @struct.dataclass
@@ -377,6 +385,11 @@ class OctovoxEnv(Env):
                         "target_steps",
                         "collisions",
                         "invalid_actions",
+                        "height",
+                        "logged_samples",
+                        "logged_objects",
+                        "logged_voxels",
+                        "logged_leaves",
                     )
                 },
             ),
@@ -509,6 +522,7 @@ class OctovoxEnv(Env):
         )
         metrics = {f"reward/{t}": v for t, v in paid.terms.items()}
         with jax.named_scope("metrics"):
+            core = core.replace(sums=self._sample_state(core))
             metrics.update(self.episode_metrics(core))
         return Outcome(
             core=core,
@@ -704,6 +718,36 @@ class OctovoxEnv(Env):
             target_steps=s.target_steps + has_target,
             collisions=s.collisions + hits.collided,
             invalid_actions=s.invalid_actions + invalid,
+            height=s.height,  # these five: _sample_state, from the new state
+            logged_samples=s.logged_samples,
+            logged_objects=s.logged_objects,
+            logged_voxels=s.logged_voxels,
+            logged_leaves=s.logged_leaves,
+        )
+
+    def _running_counts(self, core: OctovoxState) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``(objects scanned, voxels scanned, leaves visited)`` so far, f32[] each."""
+        present = self.bank.obj_class[core.layout] >= 0
+        objects = jnp.sum(core.done_objects & present).astype(jnp.float32)
+        voxels = (jnp.sum(core.scanned) - jnp.sum(self.pre_scanned[core.layout])).astype(
+            jnp.float32
+        )
+        leaves = octree_lib.leaves_visited(core.octree).astype(jnp.float32)
+        return objects, voxels, leaves
+
+    def _sample_state(self, core: OctovoxState) -> EpisodeSums:
+        """The sums with the new state's height added and, if this decision is a logging one
+        (its index in the episode, from 0, a multiple of UNITY_STATS_INTERVAL), its running
+        counts."""
+        take = ((core.steps - 1) % UNITY_STATS_INTERVAL == 0).astype(jnp.float32)
+        objects, voxels, leaves = self._running_counts(core)
+        s = core.sums
+        return s.replace(
+            height=s.height + core.drone.pos[2],
+            logged_samples=s.logged_samples + take,
+            logged_objects=s.logged_objects + take * objects,
+            logged_voxels=s.logged_voxels + take * voxels,
+            logged_leaves=s.logged_leaves + take * leaves,
         )
 
     def episode_metrics(self, core: OctovoxState) -> dict[str, jax.Array]:
@@ -720,6 +764,13 @@ class OctovoxEnv(Env):
                 with the thesis' tables.
         ``leaves_visited_pct_thesis`` is leaves visited over the leaf count of the thesis
         environment of this scene's size (``config.thesis_leaf_count``).
+
+        ``objects_scanned_logged``, ``voxels_scanned_logged``, ``leaves_visited_logged`` and
+        ``visited_volume_logged`` are the running counts as the thesis' Unity agents logged
+        them: sampled every ``UNITY_STATS_INTERVAL`` decisions and averaged over the samples
+        (``logged_samples`` of them), the statistic behind the thesis' tables. Over several
+        episodes pool them weighted by ``logged_samples``, as ML-Agents' StatsRecorder does
+        (``eval.metrics.pooled_logged``). ``height_mean`` is the drone's mean height (m).
         """
         present = self.bank.obj_class[core.layout] >= 0
         counts = self.vox_count[core.layout]
@@ -727,10 +778,7 @@ class OctovoxEnv(Env):
         n_present = jnp.sum(present & ~self.reserve).astype(jnp.float32)
         shown = present & (~self.reserve | core.active | core.done_objects)
         respawned = jnp.sum(shown & self.reserve).astype(jnp.float32)
-        objects = jnp.sum(core.done_objects & present).astype(jnp.float32)
-        vox_scanned = (jnp.sum(core.scanned) - jnp.sum(self.pre_scanned[core.layout])).astype(
-            jnp.float32
-        )
+        objects, vox_scanned, leaves_visited = self._running_counts(core)
         vol_true, vol_thesis = octree_lib.visited_volume(core.octree, self.octree_cfg)
         explorable = float(np.prod(self.scene_info.size))
         steps = jnp.maximum(core.steps, 1).astype(jnp.float32)
@@ -749,7 +797,7 @@ class OctovoxEnv(Env):
             ok, vol_thesis, 1.0
         )
         f1_thesis = jnp.where(ok, 2.0 / inv, 0.0)
-        leaves_visited = octree_lib.leaves_visited(core.octree).astype(jnp.float32)
+        samples = jnp.maximum(s.logged_samples, 1.0)
         thesis_leaves = thesis_leaf_count(self.scene_info.size, self.octree_cfg.leaf)
         tsteps = jnp.maximum(s.target_steps, 1.0)
         out = {
@@ -783,6 +831,12 @@ class OctovoxEnv(Env):
             "f1_thesis": f1_thesis,
             "collisions": s.collisions,
             "invalid_actions": s.invalid_actions,
+            "height_mean": s.height / steps,
+            "logged_samples": s.logged_samples,
+            "objects_scanned_logged": s.logged_objects / samples,
+            "voxels_scanned_logged": s.logged_voxels / samples,
+            "leaves_visited_logged": s.logged_leaves / samples,
+            "visited_volume_logged": s.logged_leaves / samples * self.octree_cfg.leaf,
         }
         for t, v in zip(REWARD_TERMS, s.terms, strict=True):
             out[f"episode_reward/{t}"] = v

@@ -391,3 +391,33 @@ def leaves_visited_pct_thesis(leaves_visited, size, leaf: float) -> np.ndarray:
     """
     count = thesis_leaf_count(tuple(float(x) for x in size), float(leaf))
     return 100.0 * np.asarray(leaves_visited, np.float64) / count
+
+
+# The running counts the thesis' Unity agents logged (``env.episode_metrics``' ``*_logged``).
+LOGGED_KEYS = (
+    "objects_scanned_logged",
+    "voxels_scanned_logged",
+    "leaves_visited_logged",
+    "visited_volume_logged",
+)
+
+
+def pooled_logged(per_episode: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """The ``*_logged`` metrics of several episodes pooled as ML-Agents' StatsRecorder averages
+    them: the mean of every sample of every episode (each episode's mean weighted by its
+    ``logged_samples``), and ``f1_thesis_logged``, the thesis' F1 of the pooled objects and
+    volume (the thesis computed its F1 from its tables' averages).
+
+    Args:
+        per_episode: f[E] per metric; needs ``logged_samples`` and the ``LOGGED_KEYS``.
+    """
+    n = np.asarray(per_episode["logged_samples"], np.float64)
+    if n.sum() <= 0:
+        raise ValueError("pooled_logged needs at least one logged sample")
+    out = {
+        k: float(np.sum(np.asarray(per_episode[k], np.float64) * n) / n.sum()) for k in LOGGED_KEYS
+    }
+    out["f1_thesis_logged"] = float(
+        f1_thesis(out["objects_scanned_logged"], out["visited_volume_logged"])
+    )
+    return out

@@ -21,6 +21,7 @@ import numpy as np
 import octovox_jax
 from octovox_jax.eval import policy as policy_lib
 from octovox_jax.eval.baselines import random_policy
+from octovox_jax.eval.metrics import pooled_logged
 from octovox_jax.eval.rollout import RolloutConfig, run_rollout
 
 
@@ -104,8 +105,12 @@ def evaluate_row(
     per_ep = {
         k: np.asarray(v, np.float64).reshape(n_seeds, episodes) for k, v in roll.metrics.items()
     }
+    per_seed = [{k: float(v[s].mean()) for k, v in per_ep.items()} for s in range(n_seeds)]
+    if "logged_samples" in per_ep:  # pooled over the seed's episodes, as ML-Agents logs them
+        for s in range(n_seeds):
+            per_seed[s].update(pooled_logged({k: v[s] for k, v in per_ep.items()}))
     return {
-        "per_seed": [{k: float(v[s].mean()) for k, v in per_ep.items()} for s in range(n_seeds)],
+        "per_seed": per_seed,
         "per_seed_sd": [{k: float(v[s].std()) for k, v in per_ep.items()} for s in range(n_seeds)],
         "per_episode": {k: v.round(4).tolist() for k, v in per_ep.items() if k in EPISODE_KEYS},
         "checkpoint_steps": steps,

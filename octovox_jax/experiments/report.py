@@ -15,6 +15,7 @@ from typing import Any
 from octovox_jax.experiments import stats
 from octovox_jax.experiments.claims import claims_section
 from octovox_jax.experiments.rows import ROWS, tables
+from octovox_jax.experiments.runner import LOGGED_UPDATES
 
 # (column title, our metric key, thesis key, digits)
 COLUMNS = {
@@ -155,6 +156,42 @@ def row_table(results: list[dict], steps: str = "1000", columns=tuple(COLUMNS)) 
     return "\n".join(lines)
 
 
+# The thesis' statistic (the running counts as its Unity agents logged them, averaged):
+# (title, our key, thesis key, digits). Ours twice: in the evaluation and in the last updates
+# of training (the thesis' tables come from its training runs' logs).
+LOGGED_COLUMNS = (
+    ("Objects Scanned", "objects_scanned_logged", "objects_scanned", 2),
+    ("Leaf Nodes Visited", "leaves_visited_logged", "leaves_visited", 1),
+    ("Visited Volume (thesis m^3)", "visited_volume_logged", "visited_volume", 0),
+    ("F1 (thesis fit)", "f1_thesis_logged", "f1", 2),
+)
+
+
+def logged_table(results: list[dict], steps: str = "1000") -> str | None:
+    """Per row, the thesis' statistic of objects, leaves, volume and F1: ours in the evaluation,
+    ours over the last updates of training, the thesis'. None if no row has it."""
+    head = ["Row", "Seeds"]
+    for title, _, _, _ in LOGGED_COLUMNS:
+        head += [f"{title}: eval", "training", "thesis"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    shown = 0
+    for r in results:
+        ev = r["summary"].get(steps) or {}
+        tr = r["summary"].get("logged_in_training") or {}
+        if not any(k in ev or k in tr for _, k, _, _ in LOGGED_COLUMNS):
+            continue
+        shown += 1
+        cells = [r.get("label", f"`{r['row']}`") + status_note(r), str(r["seeds"])]
+        for _, key, tkey, digits in LOGGED_COLUMNS:
+            cells += [
+                _cell(ev.get(key), digits),
+                _cell(tr.get(key), digits),
+                _thesis(r["thesis"].get(tkey), digits),
+            ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) if shown else None
+
+
 def darpa_table(entries: list[dict], test: str) -> str:
     """Ours (mean over seeds [95 % CI]) | thesis for each DARPA column of ``test``."""
     head = ["Row", "Seeds"]
@@ -281,6 +318,18 @@ def render(results_dir: str | Path, plots: bool = True) -> str:
             parts += ["(no result yet)", ""]
             continue
         parts += [row_table(entries, columns=TABLE_COLUMNS.get(group[0], tuple(COLUMNS))), ""]
+        logged = logged_table(entries)
+        if logged is not None:
+            parts += [
+                "The thesis' statistic: its tables average the running counts its Unity agents "
+                "logged every 60 decisions of training, not the counts at the end of an episode "
+                "(`docs/reproduction.md`). Ours the same way, in the evaluation (every 60th "
+                f"decision) and over the last {LOGGED_UPDATES} updates of training (every "
+                "decision):",
+                "",
+                logged,
+                "",
+            ]
         long = [e for e in entries if "5000" in e["summary"]]
         if long:
             parts += [

@@ -153,6 +153,31 @@ def _curve(recs: list[dict]) -> list[dict]:
     ]
 
 
+# The thesis' tables are its training runs' TensorBoard averages of running counts sampled every
+# 60 decisions (env.config.UNITY_STATS_INTERVAL). The trainer's ``env/<metric>`` is the same
+# running count averaged over every decision of every env of an update; a row records its mean
+# over the last LOGGED_UPDATES updates (655k env steps at 2048 envs: ML-Agents' summary period
+# of the thesis' runs is 30,000 steps, shorter than one update).
+LOGGED_UPDATES = 5
+TRAINING_LOGGED = (
+    ("objects_scanned_logged", "env/objects_scanned"),
+    ("voxels_scanned_logged", "env/voxels_scanned"),
+    ("leaves_visited_logged", "env/leaves_visited"),
+    ("visited_volume_logged", "env/visited_volume_thesis"),
+)
+
+
+def training_logged(recs: list[dict]) -> dict[str, float | None]:
+    """The running counts as the thesis logged them, over a run's last ``LOGGED_UPDATES``
+    updates (``TRAINING_LOGGED``), and the thesis' F1 of the objects and volume."""
+    from octovox_jax.eval.metrics import f1_thesis
+
+    out = {k: _last_mean(recs, key, LOGGED_UPDATES) for k, key in TRAINING_LOGGED}
+    o, v = out["objects_scanned_logged"], out["visited_volume_logged"]
+    out["f1_thesis_logged"] = None if o is None or v is None else float(f1_thesis(o, v))
+    return out
+
+
 def _last_mean(recs: list[dict], key: str, last: int = 10) -> float | None:
     """Mean of ``key`` over the last ``last`` records that logged it."""
     vals = [float(r[key]) for r in recs if r.get(key) is not None]
@@ -205,6 +230,11 @@ def summarize_row(row: Row, evals: dict[str, dict], train: list[dict]) -> dict[s
         out[steps]["objects_scanned_sd"] = stats.mean_ci(sds)
     rates = [t["steps_per_s"] for t in train if t.get("steps_per_s")]
     out["train_steps_per_s"] = stats.mean_ci(rates) if rates else None
+    logged = [t["logged_in_training"] for t in train if t.get("logged_in_training")]
+    if logged:
+        out["logged_in_training"] = {
+            k: stats.mean_ci([x[k] for x in logged if x.get(k) is not None]) for k in logged[0]
+        }
     return out
 
 
@@ -276,6 +306,7 @@ def run_row(
                     "peak_rss_gb": p.get("peak_rss_gb"),
                     "final_objects_scanned": _last_mean(recs, "episode/objects_scanned"),
                     "final_return": _last_mean(recs, "episode/return"),
+                    "logged_in_training": training_logged(recs),
                     "curve": _curve(recs),
                 }
             )
