@@ -36,8 +36,8 @@ from octovox_jax.env.agents import AgentConfig, parse_agent
 from octovox_jax.env.config import (
     F1_THESIS_OBJECTS,
     F1_THESIS_VOLUME,
-    UNITY_STATS_INTERVAL,
     REWARD_TERMS,
+    UNITY_STATS_INTERVAL,
     EnvParams,
     EpisodeConfig,
     RewardParams,

@@ -27,9 +27,7 @@ def _episode():
             a = jnp.array([0.35, 0.0, 0.25, 0.05]) + 0.2 * jax.random.normal(k, (4,))
             s = env.step(s, jnp.clip(a, -1.0, 1.0))
             m = s.metrics
-            counts = jnp.stack(
-                [m["objects_scanned"], m["voxels_scanned"], m["leaves_visited"]]
-            )
+            counts = jnp.stack([m["objects_scanned"], m["voxels_scanned"], m["leaves_visited"]])
             return s, (counts, s.pipeline_state.drone.pos[2], s.done, m)
 
         return jax.lax.scan(body, state, jax.random.split(k_act, DECISIONS))
