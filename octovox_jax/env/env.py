@@ -46,6 +46,7 @@ from octovox_jax.env.config import (
 )
 from octovox_jax.env.rewards import RewardInputs, reward_terms
 from octovox_jax.maps import octree as octree_lib
+from octovox_jax.maps import unity_visits as visits_lib
 from octovox_jax.maps.linger import (
     LingerConfig,
     LingerState,
@@ -144,7 +145,7 @@ class EpisodeSums:
     logged_samples: jax.Array  # f32[] samples taken
     logged_objects: jax.Array  # f32[] sum of the sampled objects-scanned counts
     logged_voxels: jax.Array  # f32[] sum of the sampled voxels-scanned counts
-    logged_leaves: jax.Array  # f32[] sum of the sampled leaves-visited counts
+    logged_leaves: jax.Array  # f32[] sum of the sampled leaves-visited counts (Unity's count)
 
 
 @struct.dataclass
@@ -159,6 +160,7 @@ class OctovoxState:
     scanned: jax.Array  # bool[K, V] scanned voxels
     done_objects: jax.Array  # bool[K] objects scanned to the threshold
     octree: octree_lib.OctreeState
+    unity_visits: visits_lib.UnityVisits  # leaves visited as Unity counted them
     linger: LingerState
     buffer: ent_lib.SemanticBuffer  # the detector's temporal buffer (last N decisions)
     detections: jax.Array  # i32[] detections of the latest observation
@@ -361,6 +363,7 @@ class OctovoxEnv(Env):
             scanned=self.unreachable[layout],
             done_objects=~present,
             octree=octree_lib.octree_init(self.octree_cfg),
+            unity_visits=visits_lib.visits_init(spawn, self.octree_cfg.size, self.octree_cfg.leaf),
             linger=linger_init(spawn, self.linger_cfg),
             buffer=ent_lib.buffer_init(self.config.entropy),
             detections=jnp.zeros((), jnp.int32),
@@ -513,6 +516,7 @@ class OctovoxEnv(Env):
             scanned=scan.scanned,
             done_objects=scan.done_objects,
             octree=maps.octree,
+            unity_visits=maps.unity_visits,
             linger=maps.linger,
             speed_hist=paid.speed_hist,
             goal_times=scan.goal_times,
@@ -603,9 +607,14 @@ class OctovoxEnv(Env):
                 self.octree_cfg.look_radius,
                 self.octree_cfg,
             )
+            visits = visits_lib.visits_update(
+                core.unity_visits, pos, self.octree_cfg.size, self.octree_cfg.leaf
+            )
         linger = linger_update(core.linger, pos, self.linger_cfg)
         t_n = linger_value(linger, self.linger_cfg)
-        return _Maps(octree=octree, new_leaves=new_leaves, linger=linger, linger_t=t_n)
+        return _Maps(
+            octree=octree, unity_visits=visits, new_leaves=new_leaves, linger=linger, linger_t=t_n
+        )
 
     def _collision_phase(self, core: OctovoxState, contact: Contact) -> _Collisions:
         """Which contacts are penalized and which end the episode: boundary walls end it unless
@@ -726,7 +735,8 @@ class OctovoxEnv(Env):
         )
 
     def _running_counts(self, core: OctovoxState) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """``(objects scanned, voxels scanned, leaves visited)`` so far, f32[] each."""
+        """``(objects scanned, voxels scanned, leaves visited)`` so far, f32[] each (the leaves
+        ours: the drone's leaf at every decision)."""
         present = self.bank.obj_class[core.layout] >= 0
         objects = jnp.sum(core.done_objects & present).astype(jnp.float32)
         voxels = (jnp.sum(core.scanned) - jnp.sum(self.pre_scanned[core.layout])).astype(
@@ -740,7 +750,8 @@ class OctovoxEnv(Env):
         (its index in the episode, from 0, a multiple of UNITY_STATS_INTERVAL), its running
         counts."""
         take = ((core.steps - 1) % UNITY_STATS_INTERVAL == 0).astype(jnp.float32)
-        objects, voxels, leaves = self._running_counts(core)
+        objects, voxels, _ = self._running_counts(core)
+        leaves = core.unity_visits.count.astype(jnp.float32)  # Unity's "Leaf Nodes Visited"
         s = core.sums
         return s.replace(
             height=s.height + core.drone.pos[2],
@@ -832,6 +843,8 @@ class OctovoxEnv(Env):
             "collisions": s.collisions,
             "invalid_actions": s.invalid_actions,
             "height_mean": s.height / steps,
+            "leaves_visited_unity": core.unity_visits.count.astype(jnp.float32),
+            "visited_volume_unity": core.unity_visits.count * self.octree_cfg.leaf,
             "logged_samples": s.logged_samples,
             "objects_scanned_logged": s.logged_objects / samples,
             "voxels_scanned_logged": s.logged_voxels / samples,
@@ -955,6 +968,7 @@ class _Maps(NamedTuple):
     """The map phase of a decision."""
 
     octree: octree_lib.OctreeState
+    unity_visits: visits_lib.UnityVisits
     new_leaves: jax.Array  # i32[] octree leaves that became known
     linger: LingerState
     linger_t: jax.Array  # f32[] t_n in [0, 2]

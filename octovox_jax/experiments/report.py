@@ -167,6 +167,11 @@ LOGGED_COLUMNS = (
 )
 
 
+# Logged columns that count leaves (Unity's count; * marks training values of runs that logged
+# only ours).
+LEAF_KEYS = ("leaves_visited_logged", "visited_volume_logged", "f1_thesis_logged")
+
+
 def logged_table(results: list[dict], steps: str = "1000") -> str | None:
     """Per row, the thesis' statistic of objects, leaves, volume and F1: ours in the evaluation,
     ours over the last updates of training, the thesis'. None if no row has it."""
@@ -182,10 +187,14 @@ def logged_table(results: list[dict], steps: str = "1000") -> str | None:
             continue
         shown += 1
         cells = [r.get("label", f"`{r['row']}`") + status_note(r), str(r["seeds"])]
+        ours_count = "ours" in tr.get("leaves_counted_by", [])
         for _, key, tkey, digits in LOGGED_COLUMNS:
+            train_cell = _cell(tr.get(key), digits)
+            if ours_count and key in LEAF_KEYS and train_cell != "-":
+                train_cell += " *"
             cells += [
                 _cell(ev.get(key), digits),
-                _cell(tr.get(key), digits),
+                train_cell,
                 _thesis(r["thesis"].get(tkey), digits),
             ]
         lines.append("| " + " | ".join(cells) + " |")
@@ -325,7 +334,10 @@ def render(results_dir: str | Path, plots: bool = True) -> str:
                 "logged every 60 decisions of training, not the counts at the end of an episode "
                 "(`docs/reproduction.md`). Ours the same way, in the evaluation (every 60th "
                 f"decision) and over the last {LOGGED_UPDATES} updates of training (every "
-                "decision):",
+                "decision). Leaves are counted as Unity counted them (a leaf counts where the "
+                "drone's rounded cell changes, `maps/unity_visits.py`); * marks training values "
+                "of runs that logged only our count (the drone's leaf at every decision, about "
+                "a third more on straight flights):",
                 "",
                 logged,
                 "",

@@ -158,21 +158,29 @@ def _curve(recs: list[dict]) -> list[dict]:
 # running count averaged over every decision of every env of an update; a row records its mean
 # over the last LOGGED_UPDATES updates (655k env steps at 2048 envs: ML-Agents' summary period
 # of the thesis' runs is 30,000 steps, shorter than one update).
+# Leaves and volume by Unity's count (``maps/unity_visits.py``); runs older than that metric
+# fall back to ours (``leaves_counted_by`` says which).
 LOGGED_UPDATES = 5
 TRAINING_LOGGED = (
-    ("objects_scanned_logged", "env/objects_scanned"),
-    ("voxels_scanned_logged", "env/voxels_scanned"),
-    ("leaves_visited_logged", "env/leaves_visited"),
-    ("visited_volume_logged", "env/visited_volume_thesis"),
+    ("objects_scanned_logged", ("env/objects_scanned",)),
+    ("voxels_scanned_logged", ("env/voxels_scanned",)),
+    ("leaves_visited_logged", ("env/leaves_visited_unity", "env/leaves_visited")),
+    ("visited_volume_logged", ("env/visited_volume_unity", "env/visited_volume_thesis")),
 )
 
 
-def training_logged(recs: list[dict]) -> dict[str, float | None]:
+def training_logged(recs: list[dict]) -> dict[str, Any]:
     """The running counts as the thesis logged them, over a run's last ``LOGGED_UPDATES``
-    updates (``TRAINING_LOGGED``), and the thesis' F1 of the objects and volume."""
+    updates (``TRAINING_LOGGED``: the first of its keys the run logged), and the thesis' F1 of
+    the objects and volume."""
     from octovox_jax.eval.metrics import f1_thesis
 
-    out = {k: _last_mean(recs, key, LOGGED_UPDATES) for k, key in TRAINING_LOGGED}
+    out: dict[str, Any] = {}
+    for name, keys in TRAINING_LOGGED:
+        key = next((k for k in keys if any(k in r for r in recs)), keys[-1])
+        out[name] = _last_mean(recs, key, LOGGED_UPDATES)
+    unity = any("env/leaves_visited_unity" in r for r in recs)
+    out["leaves_counted_by"] = "unity" if unity else "ours"
     o, v = out["objects_scanned_logged"], out["visited_volume_logged"]
     out["f1_thesis_logged"] = None if o is None or v is None else float(f1_thesis(o, v))
     return out
@@ -233,8 +241,13 @@ def summarize_row(row: Row, evals: dict[str, dict], train: list[dict]) -> dict[s
     logged = [t["logged_in_training"] for t in train if t.get("logged_in_training")]
     if logged:
         out["logged_in_training"] = {
-            k: stats.mean_ci([x[k] for x in logged if x.get(k) is not None]) for k in logged[0]
+            k: stats.mean_ci([x[k] for x in logged if x.get(k) is not None])
+            for k in logged[0]
+            if k != "leaves_counted_by"
         }
+        out["logged_in_training"]["leaves_counted_by"] = sorted(
+            {x.get("leaves_counted_by", "ours") for x in logged}
+        )
     return out
 
 

@@ -1,6 +1,7 @@
 """The ``*_logged`` metrics (the running counts sampled every 60 decisions, as the thesis' Unity
-agents logged them) and ``height_mean``, against a NumPy reference built from the per-decision
-running counts and positions of the same episode."""
+agents logged them), Unity's count of visited leaves and ``height_mean``, against NumPy
+references built from the per-decision running counts and positions of the same episode (for the
+leaves: mbaske's ``IsNewGridPosition`` rule replayed in Python)."""
 
 from __future__ import annotations
 
@@ -27,17 +28,36 @@ def _episode():
             a = jnp.array([0.35, 0.0, 0.25, 0.05]) + 0.2 * jax.random.normal(k, (4,))
             s = env.step(s, jnp.clip(a, -1.0, 1.0))
             m = s.metrics
-            counts = jnp.stack([m["objects_scanned"], m["voxels_scanned"], m["leaves_visited"]])
-            return s, (counts, s.pipeline_state.drone.pos[2], s.done, m)
+            counts = jnp.stack(
+                [m["objects_scanned"], m["voxels_scanned"], m["leaves_visited_unity"]]
+            )
+            return s, (counts, s.pipeline_state.drone.pos, s.done, m)
 
-        return jax.lax.scan(body, state, jax.random.split(k_act, DECISIONS))
+        final, out = jax.lax.scan(body, state, jax.random.split(k_act, DECISIONS))
+        return state.pipeline_state.drone.pos, final, out
 
     return env, jax.jit(run)(jax.random.PRNGKey(3))
 
 
+def _unity_leaf_counts(start: np.ndarray, pos: np.ndarray, leaf: float) -> np.ndarray:
+    """mbaske's rule, one decision at a time: when round(p / leaf) changes, the position goes
+    into an octree centred on the start (root 16 m, leaves at start - 8 + k * leaf); the count is
+    the distinct leaves holding such positions."""
+    prev = tuple(np.round(start / leaf).astype(int))
+    leaves, out = set(), []
+    for p in pos:
+        cell = tuple(np.round(p / leaf).astype(int))
+        if cell != prev:
+            leaves.add(tuple(np.floor((p - start + 8.0) / leaf).astype(int)))
+            prev = cell
+        out.append(len(leaves))
+    return np.asarray(out, float)
+
+
 def test_logged_counts_are_the_mean_of_the_counts_every_60_decisions():
-    env, (_, (counts, z, done, metrics)) = _episode()
-    counts, z, done = np.asarray(counts), np.asarray(z), np.asarray(done)
+    env, (start, _, (counts, pos, done, metrics)) = _episode()
+    counts, pos, done = np.asarray(counts), np.asarray(pos, np.float64), np.asarray(done)
+    z = pos[:, 2]
     # The episode's last decision: the first done one, or the last one run.
     end = int(np.argmax(done > 0)) if done.any() else DECISIONS - 1
     taken = np.arange(end + 1)
@@ -56,4 +76,9 @@ def test_logged_counts_are_the_mean_of_the_counts_every_60_decisions():
     assert len(taken) >= 2, f"episode ended at decision {end}"
     assert counts[end, 2] > counts[0, 2]
     # A running count's average lies below its final value when it grows.
-    assert got["leaves_visited_logged"] < got["leaves_visited"]
+    assert got["leaves_visited_logged"] < got["leaves_visited_unity"]
+    # Unity's leaf count, decision by decision, against the rule replayed in Python; it counts
+    # no more leaves than ours (a leaf is counted only where the rounded cell changes).
+    unity = _unity_leaf_counts(np.asarray(start, np.float64), pos[: end + 1], env.octree_cfg.leaf)
+    np.testing.assert_array_equal(counts[: end + 1, 2], unity)
+    assert 0 < got["leaves_visited_unity"] <= got["leaves_visited"]
