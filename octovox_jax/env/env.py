@@ -608,7 +608,7 @@ class OctovoxEnv(Env):
                 self.octree_cfg,
             )
             visits = visits_lib.visits_update(
-                core.unity_visits, pos, self.octree_cfg.size, self.octree_cfg.leaf
+                core.unity_visits, pos, core.spawn, self.octree_cfg.size, self.octree_cfg.leaf
             )
         linger = linger_update(core.linger, pos, self.linger_cfg)
         t_n = linger_value(linger, self.linger_cfg)
@@ -714,7 +714,8 @@ class OctovoxEnv(Env):
         s = core.sums
         angles = paid.angles
         has_target = angles.has_target
-        return EpisodeSums(
+        # height and the logged counts: _sample_state, from the new state
+        return s.replace(
             reward=s.reward + paid.reward,
             terms=s.terms + jnp.stack([paid.terms[t] for t in REWARD_TERMS]),
             detections=s.detections + core.detections,
@@ -727,11 +728,6 @@ class OctovoxEnv(Env):
             target_steps=s.target_steps + has_target,
             collisions=s.collisions + hits.collided,
             invalid_actions=s.invalid_actions + invalid,
-            height=s.height,  # these five: _sample_state, from the new state
-            logged_samples=s.logged_samples,
-            logged_objects=s.logged_objects,
-            logged_voxels=s.logged_voxels,
-            logged_leaves=s.logged_leaves,
         )
 
     def _running_counts(self, core: OctovoxState) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -6,12 +6,14 @@ Our coverage octree (``maps/octree.py``) marks the drone's leaf on every decisio
 count), and "Leaf Nodes Visited" is the number of distinct octree leaves holding such a position
 (``LeafNodeInfo[DronePos].Count``). Its octree is centred on the drone's start
 (``Octree(16, startPos, leaf)``, growing by doubling), so its leaves are the cells
-``floor((position - start) / leaf)`` of a lattice through the start, not our leaves aligned to the
-scene's corner. A leaf the drone crosses without a rounded-cell change inside it is not counted,
-so this count is smaller than ours (about three quarters on straight flights).
+``floor((position - start + 8) / leaf)`` of a lattice through the start's root node, not our
+leaves aligned to the scene's corner. A leaf the drone crosses without a rounded-cell change
+inside it is not counted, so this count is smaller than ours (about three quarters on straight
+flights).
 
-The state is a visited flag per lattice cell over the scene (one cell of margin for any start)
-and the running count.
+The state is a visited flag per lattice cell (enough cells for any position from any start in
+the scene), the last rounded cell and the running count (kept so no step sums the flags); the
+start is the env's spawn, passed in.
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ from flax import struct
 class UnityVisits:
     """Per-env state of the count."""
 
-    start: jax.Array  # f32[3] the episode's start position (the lattice's origin)
     cell: jax.Array  # i32[3] the rounded cell round(pos / leaf) at the last decision
     visited: jax.Array  # bool[GX, GY, GZ] lattice leaves holding a counted position
     count: jax.Array  # i32[] visited leaves
@@ -55,7 +56,6 @@ def visits_init(start: jax.Array, size: tuple[float, float, float], leaf: float)
     """The count at an episode's start: nothing counted, the start's rounded cell remembered."""
     start = jnp.asarray(start, jnp.float32)
     return UnityVisits(
-        start=start,
         cell=jnp.round(start / leaf).astype(jnp.int32),
         visited=jnp.zeros(grid_shape(size, leaf), bool),
         count=jnp.zeros((), jnp.int32),
@@ -63,20 +63,23 @@ def visits_init(start: jax.Array, size: tuple[float, float, float], leaf: float)
 
 
 def visits_update(
-    state: UnityVisits, pos: jax.Array, size: tuple[float, float, float], leaf: float
+    state: UnityVisits,
+    pos: jax.Array,
+    start: jax.Array,
+    size: tuple[float, float, float],
+    leaf: float,
 ) -> UnityVisits:
-    """One decision at position ``pos``: if the rounded cell changed, the lattice leaf holding
-    ``pos`` is counted (once)."""
+    """One decision at position ``pos``: if the rounded cell changed, the leaf of the lattice
+    through ``start`` (the episode's start) holding ``pos`` is counted (once)."""
     pos = jnp.asarray(pos, jnp.float32)
     cell = jnp.round(pos / leaf).astype(jnp.int32)
     moved = jnp.any(cell != state.cell)
     lo, _ = _bounds(size, leaf)
     shape = jnp.asarray(grid_shape(size, leaf), jnp.int32)
-    idx = jnp.floor((pos - state.start + ROOT_HALF) / leaf).astype(jnp.int32)
+    idx = jnp.floor((pos - start + ROOT_HALF) / leaf).astype(jnp.int32)
     idx = jnp.clip(idx - jnp.asarray(lo, jnp.int32), 0, shape - 1)
     seen = state.visited[idx[0], idx[1], idx[2]]
     return UnityVisits(
-        start=state.start,
         cell=cell,
         visited=state.visited.at[idx[0], idx[1], idx[2]].set(seen | moved),
         count=state.count + (moved & ~seen).astype(jnp.int32),
