@@ -100,11 +100,13 @@ def _main(argv: Sequence[str] | None = None) -> int:
     except UsageError as e:
         return _fail(str(e))
 
+    from octovox_jax.app import compile_cache
     from octovox_jax.eval import darpa, report
     from octovox_jax.eval.policy import RunError, latest_run
     from octovox_jax.eval.rollout import ProgressPrinter
     from octovox_jax.rl.checkpoint import CheckpointError
 
+    compile_cache.enable()
     runs = list(args.checkpoint or [])
     baselines = list(args.agent or [])
     if not runs and not baselines:

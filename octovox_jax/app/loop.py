@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import jax
 import numpy as np
 
+from octovox_jax.app import compile_cache
 from octovox_jax.app.args import TrainArgs, UsageError
 from octovox_jax.app.rundir import note_previous, write_config
 from octovox_jax.rl.checkpoint import (
@@ -128,6 +129,7 @@ class Timing:
 
     init_s: float = 0.0  # init or restore of the runner state
     compile_s: float = 0.0  # compilation of the update chunk
+    compile_cached: bool = False  # the chunk was loaded from the persistent compilation cache
     train_s: float = 0.0  # wall time of the update chunks
 
 
@@ -223,6 +225,7 @@ class RunFiles:
             "eta_s": eta,
             "init_s": round(t.init_s, 3),
             "compile_s": round(t.compile_s, 3),
+            "compile_cached": t.compile_cached,
             "train_s": round(t.train_s, 3),
             "peak_rss_gb": round(peak_rss_gb(), 3),
             "status": status,
@@ -432,11 +435,18 @@ class HostLoop:
         n = self.cadence.chunk
         self.log(f"compiling the update ({n} update(s) per call; about a minute on a CPU)...")
         t0 = time.perf_counter()
+        hits = compile_cache.hits()
         compiled = self.chunk.lower(runner, hp).compile()
         self.timing.compile_s = time.perf_counter() - t0
+        self.timing.compile_cached = compile_cache.hits() > hits
         self.log(
             f"compiled: init {self.timing.init_s:.1f} s, update chunk ({n} update(s)) "
             f"{self.timing.compile_s:.1f} s"
+            + (
+                " (loaded from the persistent compilation cache)"
+                if self.timing.compile_cached
+                else ""
+            )
         )
         self.log(COLUMNS_LEGEND)
         return compiled

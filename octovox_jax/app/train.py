@@ -25,6 +25,7 @@ import numpy as np
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from octovox_jax.app import compile_cache
 from octovox_jax.app.args import (
     EXIT_USAGE,
     TOY_AGENT,
@@ -471,6 +472,7 @@ def main(argv: Sequence[str] | None = None, log: Callable[[str], None] = print) 
     """
     init_distributed()
     args = parse_args(argv)
+    compile_cache.enable()
     try:
         with AbortOnSignal():
             if args.resume:

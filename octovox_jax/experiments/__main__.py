@@ -220,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
         seed_slice = (a, b)
     t_start = time.time()
     deadline = None if args.max_minutes is None else t_start + 60 * args.max_minutes
+    from octovox_jax.app import compile_cache
+
+    compile_cache.enable()  # the evaluations run in this process; train.py enables its own
     if changes:
         selected = [
             dataclasses.replace(
