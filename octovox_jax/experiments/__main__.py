@@ -141,7 +141,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{r.name:34s} shows {r.same_as}")
                 continue
             done = runner.is_done(r, args.results)
-            est = runner.estimate_seconds(r, args.results)
+            est = runner.estimate_seconds(r, args.results, as_slices=True)
+            sliced = math.isnan(runner.estimate_seconds(r, args.results)) and r.seeds > 1
             if not done and not math.isnan(est):
                 total += est
             parts = [] if done else runner.slice_results(r, args.results)
@@ -158,12 +159,14 @@ def main(argv: list[str] | None = None) -> int:
                     "missing, needs ~?"
                     if math.isnan(est)
                     else f"missing, needs ~{est / 60:.1f} min"
+                    + (f" as {r.seeds} one-seed slices" if sliced else "")
                 )
             )
             print(f"{r.name:34s} {when}")
         print(
-            f"rest: ~{total / 60:.1f} GPU minutes at the measured rates (rows without a "
-            f"measured rate at their seed count are not counted)"
+            f"rest: ~{total / 60:.1f} GPU minutes at the measured rates (a row of several seeds "
+            f"with no rate at its seed count as one-seed slices; rows with no rate at all are "
+            f"not counted)"
         )
         return 0
     try:

@@ -24,6 +24,7 @@ once the slices cover every seed.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import shlex
@@ -594,9 +595,18 @@ def _json_default(x):
     raise TypeError(f"not JSON serializable: {type(x)}")
 
 
-def estimate_seconds(row: Row, results_dir: Path) -> float:
+def estimate_seconds(row: Row, results_dir: Path, as_slices: bool = False) -> float:
     """GPU seconds a row needs, from the training rates earlier results measured on this kind of
-    device (the slowest one seen at the same seed count), plus overhead."""
+    device (the slowest one seen at the same seed count), plus overhead.
+
+    With ``as_slices``, a row of several seeds with no measured rate at its seed count is
+    estimated as that many one-seed slices (``--seed-slice``), each with its own overhead.
+    """
+    if as_slices and row.seeds > 1 and row.baseline is None:
+        own = estimate_seconds(row, results_dir)
+        if math.isnan(own):
+            return row.seeds * estimate_seconds(row.seed_slice(0, 1), results_dir)
+        return own
     rates, overheads = [], []
     for p in Path(results_dir).glob("*.json"):
         try:

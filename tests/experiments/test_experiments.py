@@ -209,3 +209,19 @@ def test_claims_verdicts_from_results():
     assert claims.combine(["held", "not held"]) == "not held"
     results["voxel++100"] = {**res("voxel++100", [0.1, 0.1, 0.1]), "partial": True}
     assert claims.compare(results, c7.comparisons[0])["verdict"] == "not yet tested"
+
+
+def test_estimate_counts_a_row_without_its_rate_as_one_seed_slices(tmp_path):
+    """The committed explorer-entropy-8 slices measured one seed per program: a three-seed row has
+    no rate of its own, and status counts it as three such slices."""
+    import shutil
+
+    for p in (REPO / "experiments" / "results").glob("explorer-entropy-8.seeds-*.json"):
+        shutil.copy(p, tmp_path / p.name)
+    row = rows.ROWS["voxel-entropy++100-nospeed"]
+    assert row.seeds == 3
+    assert np.isnan(runner.estimate_seconds(row, tmp_path))
+    one = runner.estimate_seconds(row.seed_slice(0, 1), tmp_path)
+    assert 60 < one < 3600
+    assert runner.estimate_seconds(row, tmp_path, as_slices=True) == pytest.approx(3 * one)
+    assert np.isnan(runner.estimate_seconds(row, tmp_path / "empty", as_slices=True))
