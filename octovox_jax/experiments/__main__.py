@@ -100,6 +100,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     s = sub.add_parser("status", help="what is done, missing, and the time the rest needs")
     s.add_argument("--results", type=Path, default=runner.DEFAULT_RESULTS)
+    s.add_argument(
+        "--runs", type=Path, default=runner.DEFAULT_RUNS, help="where rows train (run --runs)"
+    )
     rp = sub.add_parser("report", help="regenerate REPORT.md from the result files")
     rp.add_argument("--results", type=Path, default=runner.DEFAULT_RESULTS)
     rp.add_argument("--out", type=Path, default=DEFAULT_REPORT)
@@ -146,11 +149,14 @@ def main(argv: list[str] | None = None) -> int:
             if not done and not math.isnan(est):
                 total += est
             parts = [] if done else runner.slice_results(r, args.results)
+            training = [] if done else runner.training_state(r, args.runs)
             if parts:
                 seeds = ", ".join(
                     f"{p['first_seed']}:{p['first_seed'] + p['seeds']}" for p in parts
                 )
                 print(f"{r.name:34s} missing; seed slices done: {seeds} of {r.seeds} seeds")
+                for line in training:
+                    print(f"{'':34s}   {line}")
                 continue
             when = (
                 "done"
@@ -163,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
                 )
             )
             print(f"{r.name:34s} {when}")
+            for line in training:
+                print(f"{'':34s}   {line}")
         print(
             f"rest: ~{total / 60:.1f} GPU minutes at the measured rates (a row of several seeds "
             f"with no rate at its seed count as one-seed slices; rows with no rate at all are "

@@ -23,6 +23,7 @@ once the slices cover every seed.
 
 from __future__ import annotations
 
+import glob
 import json
 import math
 import os
@@ -127,6 +128,46 @@ def _progress(d: Path) -> dict:
         return json.loads(p.read_text()) if p.is_file() else {}
     except json.JSONDecodeError:
         return {}
+
+
+def _alive(progress: dict) -> bool | None:
+    """Whether the trainer that wrote ``progress`` still runs (None: it ran on another host)."""
+    if progress.get("host") != platform.node():
+        return None
+    try:
+        os.kill(int(progress["pid"]), 0)
+    except (KeyError, TypeError, ValueError, ProcessLookupError):
+        return False
+    except PermissionError:  # a process of another user holds that pid
+        return True
+    return True
+
+
+def training_state(row: Row, runs_dir: Path) -> list[str]:
+    """What ``runs_dir`` holds of a row's training: one line per run folder (the row's own and
+    one per seed slice), e.g. ``explorer-entropy-8.seeds-0-1: stopped at update 214/228,
+    resumable from its checkpoint``; a trainer whose process is gone is reported as killed."""
+    runs_dir = Path(runs_dir)
+    folders = [runs_dir / row.name, *sorted(runs_dir.glob(f"{glob.escape(row.name)}.seeds-*"))]
+    lines = []
+    for f in folders:
+        seeds = sorted(f.glob("seed-*")) if f.is_dir() else []
+        dirs = seeds or [f]
+        p = _progress(dirs[0])
+        if not p:
+            continue
+        status = p.get("status", "?")
+        if status in ("compiling", "running"):
+            alive = _alive(p)
+            if alive is None:
+                status = f"{status} on {p.get('host')}"
+            elif not alive:
+                status = "killed"
+        line = f"{f.name}: {status} at update {p.get('update')}/{p.get('num_updates')}"
+        if status != "finished" and all(_has_checkpoint(d) for d in dirs):
+            line += ", resumable from its checkpoint"
+        lines.append(line)
+    return lines
 
 
 def _records(d: Path) -> list[dict]:

@@ -225,3 +225,45 @@ def test_estimate_counts_a_row_without_its_rate_as_one_seed_slices(tmp_path):
     assert 60 < one < 3600
     assert runner.estimate_seconds(row, tmp_path, as_slices=True) == pytest.approx(3 * one)
     assert np.isnan(runner.estimate_seconds(row, tmp_path / "empty", as_slices=True))
+
+
+def test_status_shows_what_the_runs_folder_holds(tmp_path, capsys):
+    """`status --runs` reports each training folder of a missing row: live, killed (its process is
+    gone), on another host, and whether a checkpoint lets `run` resume it."""
+    import os
+    import platform
+    import subprocess
+    import sys
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    runs = tmp_path / "runs"
+
+    def progress(d: Path, status: str, pid: int, host: str, ckpt: bool) -> None:
+        d.mkdir(parents=True)
+        rec = {"update": 7, "num_updates": 228, "status": status, "pid": pid, "host": host}
+        (d / "progress.json").write_text(json.dumps(rec))
+        if ckpt:
+            (d / "checkpoints" / "ckpt-0000917504").mkdir(parents=True)
+
+    me = platform.node()
+    progress(runs / "voxel++100" / "seed-0", "running", os.getpid(), me, False)
+    progress(runs / "voxel++100" / "seed-1", "running", os.getpid(), me, False)
+    progress(runs / "voxel++025.seeds-0-1", "running", dead.pid, me, True)
+    progress(runs / "voxel++025.seeds-1-2", "compiling", 1, "elsewhere", False)
+    progress(runs / "octree-4.seeds-2-3", "stopped", dead.pid, me, True)
+    assert runner.training_state(rows.ROWS["voxel++100"], runs) == [
+        "voxel++100: running at update 7/228"
+    ]
+    assert runner.training_state(rows.ROWS["voxel++025"], runs) == [
+        "voxel++025.seeds-0-1: killed at update 7/228, resumable from its checkpoint",
+        "voxel++025.seeds-1-2: compiling on elsewhere at update 7/228",
+    ]
+    assert runner.training_state(rows.ROWS["voxel++100-nospeed"], runs) == []
+    assert main(["status", "--results", str(tmp_path / "res"), "--runs", str(runs)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    i = next(k for k, line in enumerate(out) if line.startswith("octree-4 "))
+    assert (
+        out[i + 1].split()
+        == "octree-4.seeds-2-3: stopped at update 7/228, resumable from its checkpoint".split()
+    )
