@@ -16,6 +16,7 @@ not size-bounded: delete it to reclaim the space (a few MB per program).
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 ENV_VAR = "JAX_COMPILATION_CACHE_DIR"
@@ -42,12 +43,24 @@ def _on_event(event: str, **kwargs) -> None:
 def enable() -> str | None:
     """Point jax at ``cache_dir()`` (programs that compile in under a second are not stored, unless
     jax's own variables say otherwise) and count the programs loaded from it. Returns the folder,
-    or None when switched off."""
+    or None when switched off or when the folder cannot be written (one note on stderr then)."""
     global _listening
     import jax
 
     d = cache_dir()
     if d is None:
+        jax.config.update("jax_compilation_cache_dir", None)  # jax may have read the variable
+        return None
+    try:  # an unwritable folder would cost a warning per compiled program: say it once instead
+        os.makedirs(d, exist_ok=True)
+        if not os.access(d, os.W_OK):
+            raise PermissionError(f"no write permission for {d}")
+    except OSError as e:
+        print(
+            f"note: compilation cache off ({e}); set {ENV_VAR} to a writable folder",
+            file=sys.stderr,
+        )
+        jax.config.update("jax_compilation_cache_dir", None)
         return None
     jax.config.update("jax_compilation_cache_dir", d)
     if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:

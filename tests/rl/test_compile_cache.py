@@ -53,3 +53,19 @@ def test_second_process_loads_the_program(tmp_path):
     assert int(_probe(env)["hits"]) >= 1  # the jitted function (and jnp.ones) loaded
     env[compile_cache.ENV_VAR] = ""
     assert _probe(env) == {"dir": "None", "hits": "0"}
+
+
+def test_unwritable_folder_switches_the_cache_off_with_one_note(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", compile_cache.ENV_VAR: str(blocker / "xla")}
+    out = subprocess.run(
+        [sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    assert dict(line.split(" ", 1) for line in out.stdout.splitlines()) == {
+        "dir": "None",
+        "hits": "0",
+    }
+    notes = [line for line in out.stderr.splitlines() if "compilation cache" in line]
+    assert len(notes) == 1 and notes[0].startswith("note: compilation cache off")
