@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import octovox_jax
+from octovox_jax.app import compile_cache
 from octovox_jax.eval import policy as policy_lib
 from octovox_jax.eval.baselines import random_policy
 from octovox_jax.eval.metrics import pooled_logged
@@ -73,7 +74,7 @@ def evaluate_row(
 
     Returns:
         ``{"per_seed": [{metric: mean}], "per_episode": {metric: f[S][E]}, "seconds",
-        "decisions_per_second", "device"}``.
+        "compile_seconds", "compile_cached", "decisions_per_second", "device"}``.
     """
     ov = dict(overrides or {})
     ov["max_steps"] = int(max_steps)
@@ -101,7 +102,9 @@ def evaluate_row(
         raise ValueError(f"unknown baseline {baseline!r}; valid: random")
     cfg = RolloutConfig(num_episodes=n_seeds * episodes, seed=seed, chunk=min(chunk, max_steps))
     t0 = time.perf_counter()
+    hits = compile_cache.hits()
     roll = run_rollout(env, policy, cfg, max_steps=max_steps)
+    cached = compile_cache.hits() > hits
     per_ep = {
         k: np.asarray(v, np.float64).reshape(n_seeds, episodes) for k, v in roll.metrics.items()
     }
@@ -118,6 +121,7 @@ def evaluate_row(
         "max_steps": int(max_steps),
         "seconds": time.perf_counter() - t0,
         "compile_seconds": roll.compile_seconds,
+        "compile_cached": cached,  # the rollout was loaded from the persistent cache
         "decisions_per_second": roll.rate,
         "device": str(jax.devices()[0]),
     }

@@ -160,6 +160,7 @@ def test_trained_row_end_to_end(tmp_path, capsys):
             assert next(small).stat().st_size < max(p.stat().st_size for p in big)
         assert [t["env_steps"] for t in r["train"]] == [128, 128]
         assert len(r["eval"]["20"]["per_seed"]) == 2
+        assert r["eval"]["20"]["compile_cached"] in (True, False)
         d = r["darpa"]["obj-goal"]
         assert len(d["per_seed"]) == 2 and d["max_steps"] == 20 and d["episodes"] == 2
         # 20 decisions cannot reach a goal 30-50 m away: missing, never zero.
