@@ -11,9 +11,9 @@ leaves aligned to the scene's corner. A leaf the drone crosses without a rounded
 inside it is not counted, so this count is smaller than ours (about three quarters on straight
 flights).
 
-The state is a visited flag per lattice cell (enough cells for any position from any start in
-the scene), the last rounded cell and the running count (kept so no step sums the flags); the
-start is the env's spawn, passed in.
+The state is a visited flag per lattice cell of the scene (indexed from the lattice leaf that
+holds the scene's corner, so one grid fits any start), the last rounded cell and the running
+count (kept so no step sums the flags); the start is the env's spawn, passed in.
 """
 
 from __future__ import annotations
@@ -37,19 +37,24 @@ class UnityVisits:
 # Unity's octree starts as one 16 m node centred on the start (``Octree(16, ...)``) and grows by
 # doubling, so leaf boundaries lie at start - 8 + k * leaf (for leaves of 4, 8 and 16 m).
 ROOT_HALF = 8.0
-
-
-def _bounds(size: tuple[float, float, float], leaf: float) -> tuple[list[int], list[int]]:
-    """Lowest and highest lattice index per axis, over positions and starts in ``[0, size)``."""
-    lo = [math.floor((ROOT_HALF - s) / leaf) for s in size]
-    hi = [math.floor((s + ROOT_HALF) / leaf) for s in size]
-    return lo, hi
+# Lattice cells kept beyond the scene on each side, so a drone just outside the box (a
+# "-constrained" run, which goes on past the walls) still counts distinct leaves.
+MARGIN = 1
 
 
 def grid_shape(size: tuple[float, float, float], leaf: float) -> tuple[int, int, int]:
-    """Lattice cells covering every position of the scene from any start inside it."""
-    lo, hi = _bounds(size, leaf)
-    return tuple(b - a + 1 for a, b in zip(lo, hi, strict=True))
+    """Lattice cells covering the scene ``[0, size)`` (and ``MARGIN`` more on each side) for any
+    start: the scene spans at most ``floor(size / leaf) + 2`` cells of a lattice of edge
+    ``leaf``."""
+    return tuple(math.floor(s / leaf) + 2 + 2 * MARGIN for s in size)
+
+
+def _index(pos: jax.Array, start: jax.Array, leaf: float, shape: jax.Array) -> jax.Array:
+    """i32[3] the grid index of the lattice leaf through ``start`` that holds ``pos``: its lattice
+    index less that of the leaf holding the scene's corner (0, 0, 0), plus the margin."""
+    k = jnp.floor((pos - start + ROOT_HALF) / leaf).astype(jnp.int32)
+    corner = jnp.floor((ROOT_HALF - start) / leaf).astype(jnp.int32)
+    return jnp.clip(k - corner + MARGIN, 0, shape - 1)
 
 
 def visits_init(start: jax.Array, size: tuple[float, float, float], leaf: float) -> UnityVisits:
@@ -74,10 +79,7 @@ def visits_update(
     pos = jnp.asarray(pos, jnp.float32)
     cell = jnp.round(pos / leaf).astype(jnp.int32)
     moved = jnp.any(cell != state.cell)
-    lo, _ = _bounds(size, leaf)
-    shape = jnp.asarray(grid_shape(size, leaf), jnp.int32)
-    idx = jnp.floor((pos - start + ROOT_HALF) / leaf).astype(jnp.int32)
-    idx = jnp.clip(idx - jnp.asarray(lo, jnp.int32), 0, shape - 1)
+    idx = _index(pos, start, leaf, jnp.asarray(grid_shape(size, leaf), jnp.int32))
     seen = state.visited[idx[0], idx[1], idx[2]]
     return UnityVisits(
         cell=cell,
