@@ -270,10 +270,15 @@ def train_row(row: Row, run_dir: Path, deadline: float | None, log=print) -> str
 
 
 def summarize_row(row: Row, evals: dict[str, dict], train: list[dict]) -> dict[str, Any]:
-    """Mean and 95 % interval over seeds of every evaluated metric, per episode length."""
+    """Mean and 95 % interval over seeds of every evaluated metric, per episode length.
+
+    Only metrics that every seed's evaluation has are summarized: seeds merged from slices that
+    were evaluated by different versions of the evaluator keep their extra metrics per seed, but
+    an interval over fewer seeds than the row has would read as the row's.
+    """
     out: dict[str, Any] = {}
     for steps, ev in evals.items():
-        keys = sorted(ev["per_seed"][0])
+        keys = sorted(set.intersection(*(set(s) for s in ev["per_seed"])))
         out[steps] = {k: stats.mean_ci([s[k] for s in ev["per_seed"]]) for k in keys}
         # The thesis' SD column is over episodes; ours: the mean over seeds of each seed's SD.
         sds = [s["objects_scanned"] for s in ev["per_seed_sd"]]

@@ -110,6 +110,22 @@ def test_slices_merge_once_they_cover_every_seed(tmp_path, capsys):
     assert set(report.load_results(tmp_path)) == {ROW}
 
 
+def test_merge_summarizes_only_metrics_every_seed_has(tmp_path):
+    """A slice evaluated by a newer evaluator (one more metric) still merges with older ones; the
+    row's summary covers the metrics all seeds have, the newer seed keeps its extra one."""
+    row = rows.get_row(ROW)
+    _write(tmp_path, row, 1, [2.0, 4.0])
+    newer = _slice_record(row, 0, [1.0])  # seed 0 rerun after the evaluator gained a metric
+    newer["eval"]["1000"]["per_seed"][0]["metric_added_later"] = 0.5
+    newer["summary"] = runner.summarize_row(row, newer["eval"], newer["train"])
+    assert "metric_added_later" in newer["summary"]["1000"]
+    (tmp_path / f"{ROW}.seeds-0-1.json").write_text(json.dumps(newer))
+    r = json.loads(runner.merge_slices(row, tmp_path, log=lambda s: None).read_text())
+    assert "metric_added_later" not in r["summary"]["1000"]
+    assert r["summary"]["1000"]["objects_scanned"]["n"] == 3
+    assert [s.get("metric_added_later") for s in r["eval"]["1000"]["per_seed"]] == [0.5, None, None]
+
+
 def test_bad_seed_slice_is_one_line(tmp_path, capsys):
     for bad, msg in (("x", "must be A:B"), ("2:9", "valid: A:B with 0 <= A < B <= 3")):
         code = main(["run", ROW, "--seed-slice", bad, "--results", str(tmp_path)])
