@@ -394,7 +394,10 @@ def _bars(results: dict[str, dict], table: str) -> list[tuple[str, dict, float |
             length = "1000" if "1000" in e["summary"] else next(iter(e.get("eval") or {}), "")
             s, thesis = e["summary"].get(length, {}).get(key), e["thesis"]
         if s and s.get("mean") is not None:
-            bars.append((e["label"].strip("`").split("` (")[0], s, thesis.get(tkey)))
+            name = e["label"].strip("`").split("` (")[0]
+            if status_note(e):  # seeds not yet run or training cut off: see the table
+                name += " *"
+            bars.append((name, s, thesis.get(tkey)))
     return bars
 
 
@@ -439,6 +442,8 @@ def plot_tables(results_dir: str | Path, out_dir: str | Path) -> dict[str, Path]
         ax.set_ylabel(label)
         ax.set_title(f"Table {' and '.join(group)}")
         ax.legend(fontsize=7)
+        if any(b[0].endswith(" *") for b in bars):
+            ax.set_xlabel("* incomplete (see the table)", fontsize=7)
         fig.tight_layout()
         out_dir.mkdir(parents=True, exist_ok=True)
         path = out_dir / Path(plot_path(group)).name

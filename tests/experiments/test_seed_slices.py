@@ -158,6 +158,8 @@ def test_report_shows_slices_before_they_cover_the_row(tmp_path):
     text = report.render(tmp_path, plots=False)
     assert f"`{ROW}`{note} | 2 |" in text
     assert "5.00 (seed 0), 0.00 (seed 2)" in text
+    # Its bar in the table's plot is marked incomplete.
+    assert [b[0] for b in report._bars(report.load_results(tmp_path), "4.5")] == [f"{ROW} *"]
     assert runner.merge_slices(row, tmp_path, log=lambda s: None) is None
     # Claims never count it.
     from octovox_jax.experiments.claims import _result
@@ -169,5 +171,6 @@ def test_report_shows_slices_before_they_cover_the_row(tmp_path):
     assert runner.merge_slices(row, tmp_path, log=lambda s: None) is not None
     r = report.load_results(tmp_path)[ROW]
     assert "incomplete" not in r and not r["partial"]
+    assert [b[0] for b in report._bars(report.load_results(tmp_path), "4.5")] == [ROW]
     assert [s["objects_scanned"] for s in r["eval"]["1000"]["per_seed"]] == [4.0, 2.0, 0.0]
     assert _result(report.load_results(tmp_path), ROW) == r
