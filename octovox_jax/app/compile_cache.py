@@ -40,18 +40,10 @@ def _on_event(event: str, **kwargs) -> None:
         _hits += 1
 
 
-def enable() -> str | None:
-    """Point jax at ``cache_dir()`` (programs that compile in under a second are not stored, unless
-    jax's own variables say otherwise) and count the programs loaded from it. Returns the folder,
-    or None when switched off or when the folder cannot be written (one note on stderr then)."""
-    global _listening
-    import jax
-
-    d = cache_dir()
-    if d is None:
-        jax.config.update("jax_compilation_cache_dir", None)  # jax may have read the variable
-        return None
-    try:  # an unwritable folder would cost a warning per compiled program: say it once instead
+def _writable(d: str) -> bool:
+    """Whether ``d`` exists (made if missing) and can be written; if not, one note on stderr (an
+    unwritable folder would otherwise cost a jax warning per compiled program)."""
+    try:
         os.makedirs(d, exist_ok=True)
         if not os.access(d, os.W_OK):
             raise PermissionError(f"no write permission for {d}")
@@ -60,7 +52,20 @@ def enable() -> str | None:
             f"note: compilation cache off ({e}); set {ENV_VAR} to a writable folder",
             file=sys.stderr,
         )
-        jax.config.update("jax_compilation_cache_dir", None)
+        return False
+    return True
+
+
+def enable() -> str | None:
+    """Point jax at ``cache_dir()`` (programs that compile in under a second are not stored, unless
+    jax's own variables say otherwise) and count the programs loaded from it. Returns the folder,
+    or None when switched off or when the folder cannot be written (one note on stderr then)."""
+    global _listening
+    import jax
+
+    d = cache_dir()
+    if d is None or not _writable(d):
+        jax.config.update("jax_compilation_cache_dir", None)  # jax may have read the variable
         return None
     jax.config.update("jax_compilation_cache_dir", d)
     if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
