@@ -57,11 +57,20 @@ if TYPE_CHECKING:
 
 class StopFlag:
     """Set by the first SIGINT or SIGTERM (the loop then checkpoints the last finished update and
-    returns); a second one aborts. ``signum`` is the first signal's number."""
+    returns); a second one aborts. ``signum`` is the first signal's number.
+
+    A signal that comes again within ``DUPLICATE_S`` of the first is the same request delivered
+    twice, not a second one: GNU ``timeout`` sends its SIGTERM to the process and to its process
+    group, and when Python runs the handler between the two deliveries the copy would otherwise
+    abort the run before its checkpoint.
+    """
+
+    DUPLICATE_S = 1.0
 
     def __init__(self):
         self.event = threading.Event()
         self.signum: int | None = None
+        self._first_at = 0.0
         self._previous: dict[int, typing.Any] = {}
 
     def __enter__(self):
@@ -77,8 +86,11 @@ class StopFlag:
 
     def _handle(self, signum, frame):
         if self.event.is_set():
+            if signum == self.signum and time.monotonic() - self._first_at < self.DUPLICATE_S:
+                return
             raise KeyboardInterrupt
         self.signum = signum
+        self._first_at = time.monotonic()
         self.event.set()
         if signum == signal.SIGINT:
             print("\ninterrupted: writing a checkpoint (Ctrl-C again to abort)", file=sys.stderr)

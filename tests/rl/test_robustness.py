@@ -61,10 +61,27 @@ def start_and_wait(out: Path, updates: int, *extra: str) -> subprocess.Popen:
     return proc
 
 
+def test_a_signal_delivered_twice_is_one_request_and_a_later_one_aborts(monkeypatch):
+    clock = [100.0]
+    monkeypatch.setattr(loop.time, "monotonic", lambda: clock[0])
+    stop = loop.StopFlag()
+    stop._handle(signal.SIGTERM, None)
+    assert stop.is_set() and stop.signum == signal.SIGTERM
+    clock[0] += 0.01
+    stop._handle(signal.SIGTERM, None)  # the copy: no abort
+    with pytest.raises(KeyboardInterrupt):  # another signal, even at once
+        stop._handle(signal.SIGINT, None)
+    clock[0] += loop.StopFlag.DUPLICATE_S
+    with pytest.raises(KeyboardInterrupt):  # the same signal again, later
+        stop._handle(signal.SIGTERM, None)
+
+
 def test_sigterm_checkpoints_and_resume_alone_matches_the_uninterrupted_run(tmp_path):
     out = tmp_path / "term"
     proc = start_and_wait(out, 2)
     try:
+        # Twice at once, as GNU timeout delivers it (to the process and to its group).
+        proc.send_signal(signal.SIGTERM)
         proc.send_signal(signal.SIGTERM)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
