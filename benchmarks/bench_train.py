@@ -49,7 +49,7 @@ import numpy as np
 from suite import profile, timing, workloads
 
 from octovox_jax.rl.icm import ICMConfig
-from octovox_jax.rl.networks import NetworkConfig
+from octovox_jax.rl.networks import CONV_IMPLS, NetworkConfig, resolve_conv_impl
 from octovox_jax.rl.optim import adam_init
 from octovox_jax.rl.ppo import PPOConfig, PPOHParams, PPOTrainer
 from octovox_jax.rl.testing import PointMassConfig, PointMassEnv
@@ -127,6 +127,7 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
         "minibatch_size": cfg.minibatch_size,
         "num_epochs": cfg.num_epochs,
         "hidden_units": cfg.network.hidden_units,
+        "conv_impl": resolve_conv_impl(cfg.network.conv_impl),
         "num_layers": cfg.network.num_layers,
         "vis_encode_type": cfg.network.vis_encode_type,
         "icm": cfg.use_icm,
@@ -307,7 +308,10 @@ def ppo_config(args, num_envs: int, use_icm: bool) -> PPOConfig:
         num_epochs=args.epochs,
         total_steps=THESIS_BUDGET,
         network=NetworkConfig(
-            hidden_units=args.hidden_units, num_layers=2, vis_encode_type="simple"
+            hidden_units=args.hidden_units,
+            num_layers=2,
+            vis_encode_type="simple",
+            conv_impl=args.conv_impl,
         ),
         use_icm=use_icm,
         icm=ICMConfig(),
@@ -327,6 +331,13 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=3)
     ap.add_argument("--hidden-units", type=int, default=256)
     ap.add_argument("--image-dtype", default="uint8", choices=("uint8", "bfloat16", "float32"))
+    ap.add_argument(
+        "--conv-impl",
+        default="auto",
+        choices=CONV_IMPLS,
+        help="the encoders' convolutions: XLA convolutions (lax), patches @ kernel (matmul), or "
+        "auto (matmul on the CPU, lax elsewhere)",
+    )
     ap.add_argument("--chunk", type=int, default=1, help="updates per timed call")
     ap.add_argument("--warmup", type=int, default=0, help="untimed calls after compiling")
     ap.add_argument("--repeats", type=int, default=2, help="timed calls")
