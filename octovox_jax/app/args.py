@@ -47,6 +47,12 @@ def _encoder_types() -> tuple[str, ...]:
     return ENCODER_TYPES
 
 
+def _conv_impls() -> tuple[str, ...]:
+    from octovox_jax.rl.networks import CONV_IMPLS
+
+    return CONV_IMPLS
+
+
 def _image_dtypes() -> tuple[str, ...]:
     from octovox_jax.rl.storage import IMAGE_DTYPES
 
@@ -111,6 +117,12 @@ class TrainArgs:
     hidden_units: int = _arg(256, "units per hidden layer")
     num_layers: int = _arg(2, "hidden layers")
     vis_encode_type: str = _arg("simple", "grid encoder", choices=_encoder_types)
+    conv_impl: str = _arg(
+        "auto",
+        "the encoders' convolutions: XLA's (lax), patches @ kernel (matmul), or auto (matmul on "
+        "the CPU, lax elsewhere); the same function and parameters either way",
+        choices=_conv_impls,
+    )
     image_dtype: str = _arg(
         "uint8", "rollout-buffer dtype of the grid observation (rl.storage)", choices=_image_dtypes
     )

@@ -193,7 +193,9 @@ def build_config(
         ValueError: a config the trainer rejects (e.g. a minibatch that does not divide the
             update buffer), with its one-line message.
     """
-    network = NetworkConfig(args.hidden_units, args.num_layers, args.vis_encode_type)
+    network = NetworkConfig(
+        args.hidden_units, args.num_layers, args.vis_encode_type, conv_impl=args.conv_impl
+    )
     if algorithm == "sac":
         if args.icm:
             raise UsageError("--icm: the SAC trainer has no curiosity signal (PPO has)")

@@ -1,5 +1,6 @@
 """Network shapes against ML-Agents' conv arithmetic, initializer scales, blind agents."""
 
+import functools
 import math
 
 import jax
@@ -143,3 +144,37 @@ def test_conv_implementations_match_a_numpy_convolution(kernel, stride, padding,
     assert outs["lax"].shape == want.shape
     np.testing.assert_allclose(outs["lax"], want, rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(outs["matmul"], want, rtol=1e-4, atol=1e-4)
+
+
+def test_conv_implementations_agree_vmapped_over_seeds():
+    """``train.py --num-seeds`` vmaps the networks over per-seed parameters: XLA's convolution
+    then becomes a grouped one, the patches form a batched matmul. Both must still compute each
+    seed's own convolution, outputs and kernel gradients alike (checked against NumPy per seed)."""
+    rng = np.random.default_rng(1)
+    seeds, x = 3, rng.normal(size=(3, 2, 27, 60, 4)).astype(np.float32)
+    convs = {impl: Conv(16, 8, 4, impl=impl) for impl in ("lax", "matmul")}
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    params = jax.vmap(convs["lax"].init)(keys, jnp.asarray(x))
+
+    def loss(impl, p, xs):
+        return jnp.sum(convs[impl].apply(p, xs) ** 2)
+
+    got = {}
+    for impl in convs:
+        f = jax.jit(jax.vmap(jax.value_and_grad(functools.partial(loss, impl))))
+        got[impl] = f(params, jnp.asarray(x))
+    k = np.asarray(params["params"]["kernel"], np.float64)
+    b = np.asarray(params["params"]["bias"], np.float64)
+    for s in range(seeds):
+        xs = x[s].astype(np.float64)
+        y = numpy_conv(xs, k[s], 4) + b[s]
+        oh, ow = y.shape[1:3]
+        grad = np.zeros_like(k[s])  # d sum(y^2) / d kernel, tap by tap
+        for i in range(8):
+            for j in range(8):
+                patch = xs[:, i : i + 4 * (oh - 1) + 1 : 4, j : j + 4 * (ow - 1) + 1 : 4, :]
+                grad[i, j] = np.tensordot(patch, 2 * y, axes=([0, 1, 2], [0, 1, 2]))
+        for impl, (val, grads) in got.items():
+            np.testing.assert_allclose(float(val[s]), np.sum(y**2), rtol=1e-4, err_msg=impl)
+            g = np.asarray(grads["params"]["kernel"][s])
+            np.testing.assert_allclose(g, grad, rtol=1e-3, atol=1e-3 * np.abs(grad).max())

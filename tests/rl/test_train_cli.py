@@ -107,6 +107,7 @@ def one_line_error(capsys, argv) -> str:
         (["--reward-profile", "nope"], "invalid choice: 'nope' (choose from 'thesis', 'unity')"),
         (["--learning-rate", "0"], "--learning-rate must be in (0.0, 1.0]"),
         (["--gamma", "1.5"], "--gamma must be in [0, 1]"),
+        (["--conv-impl", "cudnn"], "invalid choice: 'cudnn' (choose from 'auto', 'lax', 'matmul')"),
     ],
 )
 def test_bad_input_is_one_line_before_anything_is_built(
