@@ -58,6 +58,7 @@ def evaluate_row(
     seed: int = 0,
     chunk: int = 500,
     baseline: str | None = None,
+    baseline_seeds: int = 1,
 ) -> dict[str, Any]:
     """In-depth metrics of every seed of a row (or of a baseline).
 
@@ -71,6 +72,8 @@ def evaluate_row(
         seed: evaluation seed.
         chunk: decisions per compiled scan call.
         baseline: "random" to evaluate uniform random actions instead of runs.
+        baseline_seeds: a baseline's seeds: that many groups of ``episodes`` episodes, drawn
+            independently, each summarized as a seed (so a baseline has a spread over seeds).
 
     Returns:
         ``{"per_seed": [{metric: mean}], "per_episode": {metric: f[S][E]}, "seconds",
@@ -94,10 +97,12 @@ def evaluate_row(
         policy = stacked_policy(runs, env, episodes)
         steps = [r.step for r in runs]
     elif baseline == "random":
+        if baseline_seeds < 1:
+            raise ValueError(f"baseline_seeds must be >= 1, got {baseline_seeds}")
         env = octovox_jax.make(agent, scene=scene, **ov)
-        n_seeds = 1
+        n_seeds = int(baseline_seeds)
         policy = random_policy(env.action_size)
-        steps = [0]
+        steps = [0] * n_seeds
     else:
         raise ValueError(f"unknown baseline {baseline!r}; valid: random")
     cfg = RolloutConfig(num_episodes=n_seeds * episodes, seed=seed, chunk=min(chunk, max_steps))

@@ -278,7 +278,6 @@ def _rows() -> dict[str, Row]:
             "random",
             "4.2/4.4",
             baseline="random",
-            seeds=1,
             total_steps=0,
             thesis=(
                 ("episode_length_pct", 89),

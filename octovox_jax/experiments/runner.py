@@ -384,6 +384,7 @@ def run_row(
             max_steps=steps,
             overrides=dict(row.env_overrides),
             baseline=row.baseline,
+            baseline_seeds=row.seeds,
         )
         ev = evals[str(steps)]
         objs = [s["objects_scanned"] for s in ev["per_seed"]]

@@ -90,10 +90,13 @@ def test_random_row_end_to_end(tmp_path, capsys):
         assert main(argv) == 0
         r = json.loads((res / "random.json").read_text())
         assert r["row"] == "random" and r["eval"]["40"]["episodes"] == 3
-        per_ep = np.asarray(r["eval"]["40"]["per_episode"]["objects_scanned"])
-        assert per_ep.shape == (1, 3)
-        assert r["eval"]["40"]["per_seed"][0]["objects_scanned"] == pytest.approx(per_ep.mean())
-        assert r["eval"]["40"]["per_seed"][0]["length"] <= 40
+        # A baseline's seeds are independent groups of episodes, each summarized apart.
+        per_ep = np.asarray(r["eval"]["40"]["per_episode"]["leaves_visited"])
+        assert r["seeds"] == row.seeds == 3 and per_ep.shape == (3, 3)
+        for s, seed in enumerate(r["eval"]["40"]["per_seed"]):
+            assert seed["leaves_visited"] == pytest.approx(per_ep[s].mean())
+            assert seed["length"] <= 40
+        assert len({tuple(x) for x in per_ep}) > 1  # not one group of episodes three times
         capsys.readouterr()
         assert main(argv) == 0
         assert "done (result file exists)" in capsys.readouterr().out
