@@ -159,6 +159,9 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
         return out
     wall, cpu = [], []
     for i in range(args.warmup + args.repeats):
+        if i == args.warmup:  # timed calls start here, together with the other copies
+            out["barrier_wait_s"] = barrier(args.barrier, args.barrier_count)
+            out["timed_window_unix_s"] = [time.time()]
         t0, c0 = time.perf_counter(), time.process_time()
         runner, metrics = compiled(runner, hp)
         jax.block_until_ready((runner, metrics))
@@ -166,6 +169,7 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
         print(f"  call {i}: {time.perf_counter() - t0:.1f} s", flush=True)
+    out["timed_window_unix_s"].append(time.time())
     steps = args.chunk * cfg.samples_per_update * args.num_seeds
     w, c = float(np.median(wall)), float(np.median(cpu))
     rate = steps / w
@@ -201,6 +205,33 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
         flush=True,
     )
     return out
+
+
+_barriers_passed = [0]  # barrier() calls so far in this process (one per timed workload)
+
+
+def barrier(folder: str | None, count: int, timeout_s: float = 1800.0) -> float | None:
+    """Wait until ``count`` processes (this one included) have reached this point: each writes
+    ``folder/<pid>.<k>.ready`` for its k-th barrier and polls the folder (``bench_concurrent.py``
+    starts the copies; each timed workload has its own barrier). Returns the seconds waited, None
+    without a folder."""
+    if folder is None:
+        return None
+    k = _barriers_passed[0]
+    _barriers_passed[0] += 1
+    t0 = time.perf_counter()
+    mark = os.path.join(folder, f"{os.getpid()}.{k}.ready")
+    with open(mark + ".tmp", "w") as f:
+        f.write(str(time.time()))
+    os.replace(mark + ".tmp", mark)
+    while sum(n.endswith(f".{k}.ready") for n in os.listdir(folder)) < count:
+        if time.perf_counter() - t0 > timeout_s:
+            sys.exit(
+                f"error: --barrier {folder}: fewer than {count} copies ready after "
+                f"{timeout_s:.0f} s"
+            )
+        time.sleep(0.01)
+    return round(time.perf_counter() - t0, 2)
 
 
 def profile_update(compiled, runner, hp, steps: int, num_envs: int, args) -> dict:
@@ -323,6 +354,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--num-envs", type=int, nargs="+", default=[2048], help="env counts to time")
     ap.add_argument("--toy", action="store_true", help="the toy workloads instead of the real env")
+    ap.add_argument(
+        "--toy-workloads",
+        nargs="+",
+        default=["toy", "toy-grid", "toy-grid-icm"],
+        choices=("toy", "toy-grid", "toy-grid-icm"),
+        help="with --toy: which toy workloads (vector obs; grid obs; grid obs with the ICM)",
+    )
     ap.add_argument("--agent", default="explorer-entropy-8")
     ap.add_argument("--scene", default="island-large")
     ap.add_argument("--num-layouts", type=int, default=None, help="scene bank size (default 256)")
@@ -360,15 +398,34 @@ def main() -> None:
     ap.add_argument("--profile-calls", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None)
+    ap.add_argument(
+        "--barrier",
+        default=None,
+        metavar="DIR",
+        help="start the timed calls only once --barrier-count processes reached them "
+        "(bench_concurrent.py)",
+    )
+    ap.add_argument("--barrier-count", type=int, default=1)
     args = ap.parse_args()
+    if args.barrier_count < 1:
+        ap.error(f"--barrier-count must be >= 1, got {args.barrier_count}")
+    if args.barrier is not None and not os.path.isdir(args.barrier):
+        ap.error(f"--barrier {args.barrier}: not a folder")
 
     results = []
     if args.toy:
+        grid_env = PointMassEnv(PointMassConfig(grid=True))
+        toys = {
+            "toy": (PointMassEnv(), False),
+            "toy-grid": (grid_env, False),
+            "toy-grid-icm": (grid_env, True),
+        }
         for b in args.num_envs:
-            results.append(bench("toy", PointMassEnv(), ppo_config(args, b, False), args, {}))
-            grid_env = PointMassEnv(PointMassConfig(grid=True))
-            for icm in (False, True):
-                results.append(bench("toy-grid", grid_env, ppo_config(args, b, icm), args, {}))
+            for name in args.toy_workloads:
+                env, icm = toys[name]
+                results.append(
+                    bench(name.removesuffix("-icm"), env, ppo_config(args, b, icm), args, {})
+                )
     else:
         import octovox_jax
         from octovox_jax.env.wrappers import wrap_for_training
