@@ -85,6 +85,15 @@ def device_name() -> str:
     return f"{d.platform}: {d.device_kind}"
 
 
+def write_json(out: Path, record: dict) -> None:
+    """Write a result file whole or not at all: a temporary file of this process, then a rename
+    (runners of other slices of the row may be merging into the same file at the same time)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(record, indent=1, allow_nan=False, default=_json_default))
+    os.replace(tmp, out)
+
+
 def train_command(row: Row, run_dir: Path, resume: bool) -> list[str]:
     """The ``train.py`` command line of a row."""
     cmd = [
@@ -445,10 +454,7 @@ def run_row(
         "darpa": darpa_results,
         "darpa_thesis": row.darpa_thesis_numbers,
     }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=1, allow_nan=False, default=_json_default))
-    os.replace(tmp, out)
+    write_json(out, record)
     log(f"  [{row.name}] wrote {out}" + (" (partial: training was cut off)" if partial else ""))
     return "partial" if partial else "done"
 
@@ -555,9 +561,7 @@ def merge_slices(row: Row, results_dir: Path, log=print) -> Path | None:
             return None
     record = {**combine_slices(row, chain), "first_seed": 0}
     out = result_path(row, results_dir)
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=1, allow_nan=False, default=_json_default))
-    os.replace(tmp, out)
+    write_json(out, record)
     log(f"  [{row.name}] merged {len(chain)} seed slices into {out}")
     return out
 
