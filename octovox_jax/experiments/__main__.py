@@ -146,15 +146,23 @@ def main(argv: list[str] | None = None) -> int:
             done = runner.is_done(r, args.results)
             est = runner.estimate_seconds(r, args.results, as_slices=True)
             sliced = math.isnan(runner.estimate_seconds(r, args.results)) and r.seeds > 1
-            if not done and not math.isnan(est):
-                total += est
             parts = [] if done else runner.slice_results(r, args.results)
             training = [] if done else runner.training_state(r, args.runs)
+            if parts:  # the seeds still missing, as one-seed slices
+                rest = r.seeds - sum(p["seeds"] for p in parts)
+                est = rest * runner.estimate_seconds(r.seed_slice(0, 1), args.results)
+            if not done and not math.isnan(est):
+                total += est
             if parts:
                 seeds = ", ".join(
                     f"{p['first_seed']}:{p['first_seed'] + p['seeds']}" for p in parts
                 )
-                print(f"{r.name:34s} missing; seed slices done: {seeds} of {r.seeds} seeds")
+                need = (
+                    ""
+                    if math.isnan(est)
+                    else f"; the other {rest} seed(s) need ~{est / 60:.1f} min"
+                )
+                print(f"{r.name:34s} missing; seed slices done: {seeds} of {r.seeds} seeds{need}")
                 for line in training:
                     print(f"{'':34s}   {line}")
                 continue

@@ -55,9 +55,6 @@ CURVE_KEYS = (
     "episode/length",
 )
 CURVE_POINTS = 60
-# Seconds a row costs beyond its training steps (env build, compiles, evaluation), before any
-# row has measured its own.
-DEFAULT_OVERHEAD_S = 240.0
 
 
 def result_path(row: Row, results_dir: Path) -> Path:
@@ -647,8 +644,9 @@ def _json_default(x):
 
 
 def estimate_seconds(row: Row, results_dir: Path, as_slices: bool = False) -> float:
-    """GPU seconds a row needs, from the training rates earlier results measured on this kind of
-    device (the slowest one seen at the same seed count), plus overhead.
+    """GPU seconds a row needs, from the training rates earlier results measured at the same
+    seed count, plus overhead: the rates of the row's own agent on its scene where some exist (its
+    other slices, or another row of that agent and scene), else the slowest rate seen.
 
     With ``as_slices``, a row of several seeds with no measured rate at its seed count is
     estimated as that many one-seed slices (``--seed-slice``), each with its own overhead.
@@ -658,7 +656,7 @@ def estimate_seconds(row: Row, results_dir: Path, as_slices: bool = False) -> fl
         if math.isnan(own):
             return row.seeds * estimate_seconds(row.seed_slice(0, 1), results_dir)
         return own
-    rates, overheads = [], []
+    measured = []  # ((agent, scene), rate, overhead)
     for p in Path(results_dir).glob("*.json"):
         try:
             r = json.loads(p.read_text())
@@ -669,14 +667,16 @@ def estimate_seconds(row: Row, results_dir: Path, as_slices: bool = False) -> fl
             continue
         s = r["summary"].get("train_steps_per_s") or {}
         if s.get("mean"):
-            rates.append(s["mean"])
-            train_s = row_train_seconds(r)
-            overheads.append(max(0.0, r.get("row_seconds", 0.0) - train_s))
+            overhead = max(0.0, r.get("row_seconds", 0.0) - row_train_seconds(r))
+            measured.append(((r.get("agent"), r.get("scene")), s["mean"], overhead))
     if row.baseline is not None:
         return 120.0
-    if not rates:
+    own = [m for m in measured if m[0] == (row.agent, row.scene)]
+    measured = own or measured
+    if not measured:
         return float("nan")
-    overhead = float(np.median(overheads)) if overheads else DEFAULT_OVERHEAD_S
+    rates = [m[1] for m in measured]
+    overhead = float(np.median([m[2] for m in measured]))
     # steps_per_s counts the env steps of all seeds together (train.py's rate).
     return row.total_steps * row.seeds / min(rates) + overhead
 

@@ -231,6 +231,33 @@ def test_estimate_counts_a_row_without_its_rate_as_one_seed_slices(tmp_path):
     assert np.isnan(runner.estimate_seconds(row, tmp_path / "empty", as_slices=True))
 
 
+def test_estimate_prefers_the_rows_own_agent(tmp_path):
+    """A slice of a row whose first slice has run is estimated from that agent's rate on that
+    scene, not from the slowest agent's; a row of an agent with no result there falls back to the
+    slowest rate."""
+    import shutil
+
+    res = REPO / "experiments" / "results"
+    for name in ("explorer-entropy-8.seeds-0-1.json", "blind-agent-voxel.seeds-0-1.json"):
+        shutil.copy(res / name, tmp_path / name)
+    rate = {
+        n: json.loads((res / f"{n}.seeds-0-1.json").read_text())["summary"]["train_steps_per_s"][
+            "mean"
+        ]
+        for n in ("explorer-entropy-8", "blind-agent-voxel")
+    }
+    assert rate["blind-agent-voxel"] > 2 * rate["explorer-entropy-8"]
+    blind = runner.estimate_seconds(rows.ROWS["blind-agent-voxel"].seed_slice(1, 2), tmp_path)
+    other = runner.estimate_seconds(rows.ROWS["octree-4"].seed_slice(1, 2), tmp_path)
+    steps = rows.ROWS["blind-agent-voxel"].total_steps
+    blind_over = json.loads((res / "blind-agent-voxel.seeds-0-1.json").read_text())
+    over = blind_over["row_seconds"] - runner.row_train_seconds(blind_over)
+    assert blind == pytest.approx(steps / rate["blind-agent-voxel"] + over)
+    assert other > steps / rate["explorer-entropy-8"] > blind - over
+    small = dataclasses.replace(rows.ROWS["blind-agent-voxel"], scene="island-small")
+    assert runner.estimate_seconds(small.seed_slice(1, 2), tmp_path) == pytest.approx(other)
+
+
 def test_status_shows_what_the_runs_folder_holds(tmp_path, capsys):
     """`status --runs` reports each training folder of a missing row: live, killed (its process is
     gone), on another host, and whether a checkpoint lets `run` resume it."""

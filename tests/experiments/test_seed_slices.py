@@ -84,11 +84,15 @@ def test_slice_validation_names_and_train_command():
 
 def test_slices_merge_once_they_cover_every_seed(tmp_path, capsys):
     row = rows.get_row(ROW)
-    _write(tmp_path, row, 0, [1.0])
+    _write(tmp_path, row, 0, [1.0], row_seconds=360.0)
     assert runner.merge_slices(row, tmp_path) is None
     assert not runner.is_done(row, tmp_path)
     assert main(["status", "--results", str(tmp_path)]) == 0
-    assert "seed slices done: 0:1 of 3 seeds" in capsys.readouterr().out
+    # The other two seeds at the slice's own rate and overhead: 2 x (30M steps / 1e5 steps/s
+    # + 360 s of the call - 300 s of training) = 720 s.
+    assert "seed slices done: 0:1 of 3 seeds; the other 2 seed(s) need ~12.0 min" in (
+        capsys.readouterr().out
+    )
     # A slice trained with another budget is not part of this row's result.
     _write(tmp_path, row, 1, [2.0, 4.0], total_steps=1000)
     assert runner.merge_slices(row, tmp_path, log=lambda s: None) is None
