@@ -144,13 +144,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{r.name:34s} shows {r.same_as}")
                 continue
             done = runner.is_done(r, args.results)
-            est = runner.estimate_seconds(r, args.results, as_slices=True)
             sliced = math.isnan(runner.estimate_seconds(r, args.results)) and r.seeds > 1
             parts = [] if done else runner.slice_results(r, args.results)
             training = [] if done else runner.training_state(r, args.runs)
             if parts:  # the seeds still missing, as one-seed slices
                 rest = r.seeds - sum(p["seeds"] for p in parts)
                 est = rest * runner.estimate_seconds(r.seed_slice(0, 1), args.results)
+            else:
+                est = runner.estimate_seconds(r, args.results, as_slices=True)
             if not done and not math.isnan(est):
                 total += est
             if parts:

@@ -651,7 +651,9 @@ def estimate_seconds(row: Row, results_dir: Path, as_slices: bool = False) -> fl
     With ``as_slices``, a row of several seeds with no measured rate at its seed count is
     estimated as that many one-seed slices (``--seed-slice``), each with its own overhead.
     """
-    if as_slices and row.seeds > 1 and row.baseline is None:
+    if row.baseline is not None:
+        return 120.0
+    if as_slices and row.seeds > 1:
         own = estimate_seconds(row, results_dir)
         if math.isnan(own):
             return row.seeds * estimate_seconds(row.seed_slice(0, 1), results_dir)
@@ -669,8 +671,6 @@ def estimate_seconds(row: Row, results_dir: Path, as_slices: bool = False) -> fl
         if s.get("mean"):
             overhead = max(0.0, r.get("row_seconds", 0.0) - row_train_seconds(r))
             measured.append(((r.get("agent"), r.get("scene")), s["mean"], overhead))
-    if row.baseline is not None:
-        return 120.0
     own = [m for m in measured if m[0] == (row.agent, row.scene)]
     measured = own or measured
     if not measured:
