@@ -223,11 +223,13 @@ def _per_seed(r: dict, key: str, steps: str = "1000") -> list[float]:
 
 
 def ablation_table(results: dict[str, dict]) -> str:
-    """Each ablation's objects scanned and visited volume beside its base row's (difference of
-    means with Welch's 95 % interval over seeds)."""
+    """Each ablation's objects scanned and visited volume beside its base row's: the base's value
+    per seed (one seed's ablation is only a measured effect outside that spread) and the
+    difference of means with Welch's 95 % interval over seeds."""
     lines = [
-        "| Ablation | what it changes | Objects Scanned | vs base | Visited Volume | vs base |",
-        "|---|---|---|---|---|---|",
+        "| Ablation | what it changes | Objects Scanned | base per seed | vs base "
+        "| Visited Volume | base per seed | vs base |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
         base = r.get("ablation_of")
@@ -237,6 +239,14 @@ def ablation_table(results: dict[str, dict]) -> str:
         cells = [f"`{name}`", r.get("note", "")]
         for key, digits in (("objects_scanned", 2), ("visited_volume_thesis", 0)):
             cells.append(_cell(r["summary"]["1000"].get(key), digits))
+            seeds = [t["seed"] for t in b.get("train", [])]
+            cells.append(
+                ", ".join(
+                    f"{v:.{digits}f} (seed {s})"
+                    for v, s in zip(_per_seed(b, key), seeds, strict=False)
+                )
+                or "-"
+            )
             d = stats.diff_ci(_per_seed(r, key), _per_seed(b, key))
             if d["diff"] is None:
                 cells.append("-")

@@ -136,6 +136,16 @@ def _progress(d: Path) -> dict:
         return {}
 
 
+def _resumed_from(d: Path) -> int | None:
+    """The update a run's last invocation resumed from (``config.json``), None if it started
+    fresh: its ``progress.json`` times that invocation alone."""
+    try:
+        cfg = json.loads((d / "config.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return cfg.get("resumed_from_update")
+
+
 def _alive(progress: dict) -> bool | None:
     """Whether the trainer that wrote ``progress`` still runs (None: it ran on another host)."""
     if progress.get("host") != platform.node():
@@ -370,6 +380,8 @@ def run_row(
                     "train_s": p.get("train_s"),
                     "init_s": p.get("init_s"),
                     "peak_rss_gb": p.get("peak_rss_gb"),
+                    # steps_per_s, compile_s and train_s time the last invocation only
+                    "resumed_from_update": _resumed_from(d),
                     "final_objects_scanned": _last_mean(recs, "episode/objects_scanned"),
                     "final_return": _last_mean(recs, "episode/return"),
                     "logged_in_training": training_logged(recs),
@@ -666,6 +678,9 @@ def estimate_seconds(row: Row, results_dir: Path, as_slices: bool = False) -> fl
             continue
         # A merged row's rates come from its slices' programs, not from one of row.seeds seeds.
         if r.get("seeds") != row.seeds or not r.get("train") or r.get("slices"):
+            continue
+        # A resumed training's rate and overhead time its last few updates, not a row's run.
+        if any(t.get("resumed_from_update") for t in r["train"]):
             continue
         s = r["summary"].get("train_steps_per_s") or {}
         if s.get("mean"):

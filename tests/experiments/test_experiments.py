@@ -298,3 +298,47 @@ def test_status_shows_what_the_runs_folder_holds(tmp_path, capsys):
         out[i + 1].split()
         == "octree-4.seeds-2-3: stopped at update 7/228, resumable from its checkpoint".split()
     )
+
+
+def test_estimate_leaves_out_resumed_trainings(tmp_path):
+    """A training resumed from a checkpoint times only its last invocation (ee8-ablate-sensor:
+    the last 9 of 228 updates), so status does not estimate a row from its rate."""
+    import shutil
+
+    res = REPO / "experiments" / "results"
+    shutil.copy(res / "explorer-entropy-8.seeds-0-1.json", tmp_path)
+    row = rows.ROWS["ee8-unity-profile"]
+    alone = runner.estimate_seconds(row, tmp_path)
+    resumed = json.loads((res / "ee8-ablate-sensor.json").read_text())
+    assert resumed["train"][0]["resumed_from_update"] == 219
+    (tmp_path / "ee8-ablate-sensor.json").write_text(json.dumps(resumed))
+    assert runner.estimate_seconds(row, tmp_path) == pytest.approx(alone)
+    resumed["train"][0]["resumed_from_update"] = None  # as if it had run in one invocation
+    (tmp_path / "ee8-ablate-sensor.json").write_text(json.dumps(resumed))
+    assert runner.estimate_seconds(row, tmp_path) != pytest.approx(alone)
+    config = tmp_path / "run"
+    config.mkdir()
+    (config / "config.json").write_text(json.dumps({"resumed_from_update": 219}))
+    assert runner._resumed_from(config) == 219
+    assert runner._resumed_from(tmp_path / "missing") is None
+
+
+def test_ablation_table_shows_the_base_rows_seeds():
+    """A one-seed ablation is shown beside each seed of its base row, and its difference is to
+    the base's mean over seeds (computed here from the committed per-seed evaluations)."""
+    res = REPO / "experiments" / "results"
+    results = {
+        n: json.loads((res / f"{n}.json").read_text())
+        for n in ("explorer-entropy-8", "ee8-ablate-sensor")
+    }
+    base = [s["objects_scanned"] for s in results["explorer-entropy-8"]["eval"]["1000"]["per_seed"]]
+    abl = results["ee8-ablate-sensor"]["eval"]["1000"]["per_seed"][0]["objects_scanned"]
+    line = next(
+        row for row in report.ablation_table(results).splitlines() if "`ee8-ablate-sensor`" in row
+    )
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[3] == ", ".join(f"{v:.2f} (seed {s})" for s, v in enumerate(base))
+    assert float(cells[4]) == pytest.approx(abl - float(np.mean(base)), abs=0.006)
+    assert "explorer-entropy-8" not in report.ablation_table(
+        {"ee8-ablate-sensor": results["ee8-ablate-sensor"]}
+    )
