@@ -11,6 +11,7 @@ answer found. docs/sensors.md describes the algorithm and why its loop is shaped
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 
 import jax
 import jax.numpy as jnp
@@ -18,12 +19,15 @@ import numpy as np
 from flax import struct
 from scipy import ndimage
 
+from octovox_jax.scenes import voxelize
 from octovox_jax.scenes.bank import BOUNDARY, EMPTY, OBJECT0, OBSTACLE, SceneBank
 
 # A finite stand-in for 1 / 0 in slab tests: finite so that 0 * _HUGE stays 0 (no NaN).
 _HUGE = 1e30
 # Chebyshev distances are stored as uint8 and clipped here.
 _FAR = 255
+# Bump when ``_static_dist`` computes something else: it is part of the on-disk cache key.
+STATIC_DIST_VERSION = 1
 # Longest block of the matmul prefix sum (``prefix_sum``).
 _SCAN_BLOCK = 64
 
@@ -163,23 +167,59 @@ def _outward_normals(grid: np.ndarray, n_vox: int) -> np.ndarray:
     return out
 
 
-def build_ray_accel(bank: SceneBank) -> RayAccel:
-    """Builds the empty-space skipping data of a bank (host-only NumPy, ~15 ms per layout).
-
-    Args:
-        bank: the scene bank.
-
-    Returns:
-        RayAccel on device.
-    """
-    occ = np.asarray(bank.occ)
-    (x0, y0, z0), (x1, y1, z1) = open_lo, open_hi = _wall_ring(occ)
+def _static_dist(occ: np.ndarray, lo: tuple[int, ...], hi: tuple[int, ...]) -> np.ndarray:
+    """uint8[L, NX, NY, NZ]: each layout's Chebyshev distance to its walls and obstacles inside
+    the open box ``lo:hi`` (the outer wall slabs, which every ray starts inside of, left out)."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
     static_dist = np.empty(occ.shape, np.uint8)
     for i in range(occ.shape[0]):
         static = (occ[i] == BOUNDARY) | (occ[i] == OBSTACLE)
         inner = np.zeros_like(static)
         inner[x0:x1, y0:y1, z0:z1] = static[x0:x1, y0:y1, z0:z1]
         static_dist[i] = _chebyshev(inner)
+    return static_dist
+
+
+def _cached_static_dist(
+    occ: np.ndarray, lo: tuple[int, ...], hi: tuple[int, ...], use_cache: bool
+) -> np.ndarray:
+    """``_static_dist``, read from (or written to) ``<cache>/accel/`` under a hash of the grid:
+    the distance transforms take ~14 ms a layout (3.5 s for island-large's 256), reading the
+    file a few ms. An unusable or unwritable cache file is recomputed, never an error."""
+    if not use_cache:
+        return _static_dist(occ, lo, hi)
+    h = hashlib.sha256(np.ascontiguousarray(occ).tobytes())
+    h.update(repr((occ.shape, lo, hi, _FAR, STATIC_DIST_VERSION)).encode())
+    path = voxelize.cache_dir() / "accel" / f"static-dist-{h.hexdigest()[:32]}.npz"
+    try:
+        with np.load(path) as z:
+            dist = z["static_dist"]
+        if dist.shape == occ.shape and dist.dtype == np.uint8:
+            return dist
+    except voxelize.CACHE_ERRORS:
+        pass
+    dist = _static_dist(occ, lo, hi)
+    try:
+        voxelize.atomic_save_npz(path, static_dist=dist)
+    except OSError:
+        pass  # a read-only or full cache only costs the recomputation next time
+    return dist
+
+
+def build_ray_accel(bank: SceneBank, use_cache: bool = True) -> RayAccel:
+    """Builds the empty-space skipping data of a bank (host-only NumPy, ~15 ms per layout; the
+    static distance grid is cached on disk, ``$OCTOVOX_CACHE/accel``).
+
+    Args:
+        bank: the scene bank.
+        use_cache: read and write the static distance grid's cache file.
+
+    Returns:
+        RayAccel on device.
+    """
+    occ = np.asarray(bank.occ)
+    open_lo, open_hi = _wall_ring(occ)
+    static_dist = _cached_static_dist(occ, open_lo, open_hi, use_cache)
     grids = np.asarray(bank.asset_grid)
     asset_dist = np.stack([_chebyshev(grids[a] >= 0) for a in range(grids.shape[0])])
     lo = np.zeros((grids.shape[0], 3), np.float32)

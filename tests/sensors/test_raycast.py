@@ -259,3 +259,43 @@ def test_bank_without_object_slots():
     hit = _cast(bank, accel, 0, pos, dirs, 30.0, np.zeros(0, bool), cfg=EXACT)
     assert set(np.asarray(hit.code).tolist()) <= {1, 2} and np.asarray(hit.resolved).all()
     np.testing.assert_allclose(float(hit.dist[1]), 3.0, atol=1e-4)  # the ground
+
+
+def test_static_distance_grid_is_chebyshev_and_cached(tmp_path, monkeypatch):
+    """The free-cube marches' distance grid equals a brute-force Chebyshev distance to the walls
+    and obstacles inside the open box; it is written to and read from the on-disk cache, and an
+    unusable cache file is recomputed."""
+    from octovox_jax.scenes.bank import OBSTACLE
+    from octovox_jax.sensors import raycast
+
+    monkeypatch.setenv("OCTOVOX_CACHE", str(tmp_path))
+    bank = make_synthetic_bank(num_layouts=2, seed=3)
+    occ = np.asarray(bank.occ)
+    lo, hi = raycast._wall_ring(occ)
+    for i in range(occ.shape[0]):
+        static = np.zeros(occ.shape[1:], bool)
+        box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
+        static[box] = np.isin(occ[i][box], (BOUNDARY, OBSTACLE))
+        solid = np.argwhere(static)
+        cells = np.indices(static.shape).reshape(3, -1).T
+        brute = np.full(len(cells), 255)
+        for start in range(0, len(solid), 64):  # chunks keep the pairwise array small
+            d = np.abs(cells[:, None, :] - solid[None, start : start + 64]).max(-1).min(1)
+            brute = np.minimum(brute, d)
+        got = np.asarray(build_ray_accel(bank, use_cache=False).static_dist[i])
+        np.testing.assert_array_equal(got.reshape(-1), np.minimum(brute, 255))
+    assert not (tmp_path / "accel").exists()  # use_cache=False writes nothing
+
+    first = np.asarray(build_ray_accel(bank).static_dist)
+    (path,) = (tmp_path / "accel").glob("static-dist-*.npz")
+
+    def fail(*a):
+        raise AssertionError("recomputed although the cache file is intact")
+
+    with monkeypatch.context() as m:
+        m.setattr(raycast, "_static_dist", fail)
+        np.testing.assert_array_equal(np.asarray(build_ray_accel(bank).static_dist), first)
+    path.write_bytes(b"not an npz")
+    np.testing.assert_array_equal(np.asarray(build_ray_accel(bank).static_dist), first)
+    with np.load(path) as z:  # rewritten whole
+        np.testing.assert_array_equal(z["static_dist"], first)
