@@ -98,6 +98,34 @@ def _parser() -> argparse.ArgumentParser:
         help="also copy each trained seed's policy (actor only) and logs to DIR/<row>/ "
         "(`run --runs DIR --force` evaluates them again without training)",
     )
+    ev = sub.add_parser(
+        "evaluate",
+        help="add evaluations at more episode lengths to done rows, from their policies",
+    )
+    ev.add_argument("rows", nargs="+", help="row names or table numbers")
+    ev.add_argument(
+        "--eval-steps",
+        type=int,
+        nargs="+",
+        required=True,
+        help="episode lengths (decisions) to add, e.g. 5000",
+    )
+    ev.add_argument(
+        "--seed-slice",
+        default=None,
+        metavar="A:B",
+        help="the seed slice whose <row>.seeds-A-B.json gains them (the merged file is rebuilt)",
+    )
+    ev.add_argument("--results", type=Path, default=runner.DEFAULT_RESULTS)
+    ev.add_argument(
+        "--runs",
+        type=Path,
+        default=runner.DEFAULT_RUNS,
+        help="where the rows' policies are: their training's --runs, or run --export-policies",
+    )
+    ev.add_argument(
+        "--force", action="store_true", help="evaluate again a length the result already has"
+    )
     s = sub.add_parser("status", help="what is done, missing, and the time the rest needs")
     s.add_argument("--results", type=Path, default=runner.DEFAULT_RESULTS)
     s.add_argument(
@@ -191,6 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.cmd == "evaluate":
+        return _evaluate(args, selected)
     positive = (
         ("--seeds", args.seeds),
         ("--episodes", args.episodes),
@@ -230,14 +260,10 @@ def main(argv: list[str] | None = None) -> int:
     seed_slice = None
     if args.seed_slice is not None:
         try:
-            a, b = (int(x) for x in args.seed_slice.split(":"))
-        except ValueError:
-            print(
-                f"error: --seed-slice must be A:B (two integers), got {args.seed_slice!r}",
-                file=sys.stderr,
-            )
+            seed_slice = _parse_slice(args.seed_slice)
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
             return 2
-        seed_slice = (a, b)
     t_start = time.time()
     deadline = None if args.max_minutes is None else t_start + 60 * args.max_minutes
     from octovox_jax.app import compile_cache
@@ -306,6 +332,46 @@ def main(argv: list[str] | None = None) -> int:
             runner.merge_slices(full, args.results, log=_log)
         if status in ("interrupted", "partial"):
             return 0
+    return 0
+
+
+def _parse_slice(text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise ValueError(f"--seed-slice must be A:B (two integers), got {text!r}") from None
+    return a, b
+
+
+def _evaluate(args, selected: list[rows_lib.Row]) -> int:
+    """``evaluate``: each selected row's (or slice's) result gains the episode lengths asked."""
+    bad = [v for v in args.eval_steps if v <= 0]
+    if bad:
+        print(f"error: --eval-steps must be positive, got {bad[0]}", file=sys.stderr)
+        return 2
+    from octovox_jax.app import compile_cache
+
+    compile_cache.enable()
+    try:
+        cut = None if args.seed_slice is None else _parse_slice(args.seed_slice)
+        plan = [
+            (row, row if cut is None or row.baseline else row.seed_slice(*cut))
+            for row in selected
+            if not row.same_as
+        ]
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for full, row in plan:
+        try:
+            runner.add_evaluations(
+                row, args.results, args.runs, args.eval_steps, args.force, log=_log
+            )
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if row is not full:
+            runner.merge_slices(full, args.results, log=_log)
     return 0
 
 

@@ -34,6 +34,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -283,6 +284,100 @@ def train_row(row: Row, run_dir: Path, deadline: float | None, log=print) -> str
     if proc.returncode != 0:
         raise RuntimeError(f"training of row {row.name} failed with exit status {proc.returncode}")
     return "finished"
+
+
+def add_evaluations(
+    row: Row,
+    results_dir: Path,
+    runs_dir: Path,
+    eval_steps: Sequence[int],
+    force: bool = False,
+    log=print,
+) -> list[int]:
+    """Evaluate a done row's seeds at more episode lengths and add them to its result file.
+
+    The policies come from ``runs_dir/<row>/`` (the training's run folders or
+    ``run --export-policies``); they must be the checkpoints the result was evaluated with, so
+    nothing else of the record changes: its training, its other evaluations and its device stay,
+    the summary gains the new lengths and ``commands`` this call. A slice's file is evaluated
+    (``row`` a ``seed_slice``) and the merged file is rebuilt from the slices by the caller.
+
+    Returns:
+        The episode lengths evaluated (those the result already had are skipped unless
+        ``force``).
+
+    Raises:
+        ValueError: no result, a partial or merged result, or policies that are not the
+            result's (nothing is written then).
+    """
+    from octovox_jax.eval import policy as policy_lib
+    from octovox_jax.experiments.evaluate import evaluate_row
+
+    out = result_path(row, results_dir)
+    if not out.is_file():
+        raise ValueError(f"{row.result_name} has no result in {results_dir}: run it first")
+    r = json.loads(out.read_text())
+    if r.get("slices"):
+        raise ValueError(
+            f"{row.name} is merged from seed slices {', '.join(r['slices'])}: evaluate each "
+            "with --seed-slice A:B (the merged file is rebuilt from them)"
+        )
+    if r.get("partial"):
+        raise ValueError(f"{row.result_name}'s training was cut off: run the row to its end first")
+    todo = [int(s) for s in eval_steps if force or str(int(s)) not in r["eval"]]
+    for s in eval_steps:
+        if int(s) not in todo:
+            log(f"  [{row.result_name}] already evaluated at {s} decisions (--force redoes it)")
+    if not todo:
+        return []
+    dirs = None
+    if row.baseline is None:
+        dirs = seed_dirs(row, Path(runs_dir) / row.result_name)
+        try:
+            steps = [policy_lib.load_run(d).step for d in dirs]
+        except policy_lib.RunError as e:
+            raise ValueError(f"{row.result_name}: {e}") from e
+        known = next(iter(r["eval"].values()), {}).get("checkpoint_steps")
+        if known is not None and list(known) != steps:
+            raise ValueError(
+                f"the policies in {Path(runs_dir) / row.result_name} are of env step(s) {steps}, "
+                f"the result's evaluations of {list(known)}: not the same checkpoints"
+            )
+    for steps_n in todo:
+        log(
+            f"  [{row.result_name}] evaluating {row.seeds} seed(s) x {row.episodes} episodes "
+            f"of {steps_n} decisions"
+        )
+        ev = evaluate_row(
+            dirs,
+            agent=row.agent,
+            scene=row.scene,
+            episodes=row.episodes,
+            max_steps=steps_n,
+            overrides=dict(row.env_overrides),
+            baseline=row.baseline,
+            baseline_seeds=row.seeds,
+        )
+        r["eval"][str(steps_n)] = ev
+        objs = ", ".join(f"{s['objects_scanned']:.2f}" for s in ev["per_seed"])
+        log(
+            f"  [{row.result_name}] {steps_n} decisions: objects scanned per seed {objs} "
+            f"({ev['seconds']:.0f} s)"
+        )
+    sliced = (
+        f" --seed-slice {row.first_seed}:{row.first_seed + row.seeds}"
+        if row.slice_of is not None
+        else ""
+    )
+    r["commands"].append(
+        f"python -m octovox_jax.experiments evaluate {row.name}{sliced} --runs {runs_dir} "
+        f"--eval-steps {' '.join(map(str, todo))}  # evaluation: {row.episodes} episodes per "
+        f"seed, on {device_name()}"
+    )
+    r["summary"] = summarize_row(row, r["eval"], r["train"])
+    write_json(out, r)
+    log(f"  [{row.result_name}] added {', '.join(map(str, todo))} decisions to {out}")
+    return todo
 
 
 def summarize_row(row: Row, evals: dict[str, dict], train: list[dict]) -> dict[str, Any]:

@@ -111,7 +111,8 @@ def test_random_row_end_to_end(tmp_path, capsys):
 def test_trained_row_end_to_end(tmp_path, capsys):
     """A trained row on the CPU at a toy budget: two seeds train in one program (train.py),
     are evaluated in depth and in the DARPA obj-goal test, the result reaches the report, its
-    claims table and plot, and the row is skipped the next time."""
+    claims table and plot, and the row is skipped the next time; `evaluate` adds a longer
+    episode from the exported policies."""
     res, runs = tmp_path / "results", tmp_path / "runs"
     base = rows.ROWS["explorer-entropy-8"]
     toy = dataclasses.replace(
@@ -173,6 +174,27 @@ def test_trained_row_end_to_end(tmp_path, capsys):
         capsys.readouterr()
         assert main(argv) == 0
         assert "done (result file exists)" in capsys.readouterr().out
+        # A longer episode is added from the exported policies; the rest of the record stays.
+        before = json.loads((res / "toy-ee8.json").read_text())
+        pol = ["--results", str(res), "--runs", str(tmp_path / "policies")]
+        assert main(["evaluate", "toy-ee8", "--eval-steps", "20", "30", *pol]) == 0
+        after = json.loads((res / "toy-ee8.json").read_text())
+        assert "already evaluated at 20 decisions" in capsys.readouterr().out
+        assert after["eval"]["20"] == before["eval"]["20"] and after["train"] == before["train"]
+        assert after["eval"]["30"]["max_steps"] == 30
+        assert after["eval"]["30"]["checkpoint_steps"] == before["eval"]["20"]["checkpoint_steps"]
+        assert len(after["eval"]["30"]["per_seed"]) == 2 and "30" in after["summary"]
+        assert after["commands"][:-1] == before["commands"]
+        assert "evaluate toy-ee8" in after["commands"][-1]
+        # Policies that are not the evaluated checkpoints are refused, and nothing is written.
+        wrong = dict(after)
+        wrong["eval"] = {k: {**v, "checkpoint_steps": [1, 1]} for k, v in after["eval"].items()}
+        (res / "toy-ee8.json").write_text(json.dumps(wrong))
+        kept = (res / "toy-ee8.json").read_bytes()
+        assert main(["evaluate", "toy-ee8", "--eval-steps", "40", *pol]) == 2
+        assert "not the same checkpoints" in capsys.readouterr().err
+        assert (res / "toy-ee8.json").read_bytes() == kept
+        (res / "toy-ee8.json").write_text(json.dumps(after))
         out = report.write_report(res, tmp_path / "REPORT.md")
         text = out.read_text()
         assert "`toy-ee8`" in text and "## Thesis Table 4.7" in text
