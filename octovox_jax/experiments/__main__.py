@@ -107,8 +107,15 @@ def _parser() -> argparse.ArgumentParser:
         "--eval-steps",
         type=int,
         nargs="+",
-        required=True,
+        default=[],
         help="episode lengths (decisions) to add, e.g. 5000",
+    )
+    ev.add_argument(
+        "--darpa",
+        nargs="+",
+        default=[],
+        metavar="TEST",
+        help="DARPA tests to add (obj-goal, env-goal), with the rows' episodes and length",
     )
     ev.add_argument(
         "--seed-slice",
@@ -136,6 +143,9 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", type=Path, default=DEFAULT_REPORT)
     sub.add_parser("list", help="the registered rows")
     return p
+
+
+DARPA_TESTS = ("obj-goal", "env-goal")
 
 
 def _log(line: str) -> None:
@@ -249,10 +259,10 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.darpa is not None:
         tests = () if args.darpa == ["none"] else tuple(args.darpa)
-        bad = [t for t in tests if t not in ("obj-goal", "env-goal")]
+        bad = [t for t in tests if t not in DARPA_TESTS]
         if bad:
             print(
-                f"error: unknown DARPA test {bad[0]!r}; valid: obj-goal, env-goal, none",
+                f"error: unknown DARPA test {bad[0]!r}; valid: {', '.join(DARPA_TESTS)}, none",
                 file=sys.stderr,
             )
             return 2
@@ -349,6 +359,16 @@ def _evaluate(args, selected: list[rows_lib.Row]) -> int:
     if bad:
         print(f"error: --eval-steps must be positive, got {bad[0]}", file=sys.stderr)
         return 2
+    wrong = [t for t in args.darpa if t not in DARPA_TESTS]
+    if wrong:
+        print(
+            f"error: unknown DARPA test {wrong[0]!r}; valid: {', '.join(DARPA_TESTS)}",
+            file=sys.stderr,
+        )
+        return 2
+    if not args.eval_steps and not args.darpa:
+        print("error: evaluate needs --eval-steps N... or --darpa TEST...", file=sys.stderr)
+        return 2
     from octovox_jax.app import compile_cache
 
     compile_cache.enable()
@@ -365,7 +385,7 @@ def _evaluate(args, selected: list[rows_lib.Row]) -> int:
     for full, row in plan:
         try:
             runner.add_evaluations(
-                row, args.results, args.runs, args.eval_steps, args.force, log=_log
+                row, args.results, args.runs, args.eval_steps, args.force, _log, args.darpa
             )
         except ValueError as e:
             print(f"error: {e}", file=sys.stderr)

@@ -293,8 +293,10 @@ def add_evaluations(
     eval_steps: Sequence[int],
     force: bool = False,
     log=print,
-) -> list[int]:
-    """Evaluate a done row's seeds at more episode lengths and add them to its result file.
+    darpa: Sequence[str] = (),
+) -> list[int | str]:
+    """Evaluate a done row's seeds at more episode lengths (and in DARPA tests) and add them to
+    its result file.
 
     The policies come from ``runs_dir/<row>/`` (the training's run folders or
     ``run --export-policies``); they must be the checkpoints the result was evaluated with, so
@@ -302,16 +304,20 @@ def add_evaluations(
     the summary gains the new lengths and ``commands`` this call. A slice's file is evaluated
     (``row`` a ``seed_slice``) and the merged file is rebuilt from the slices by the caller.
 
+    Args:
+        darpa: DARPA tests to add (``obj-goal``, ``env-goal``), ``row.darpa_episodes`` episodes
+            of ``row.darpa_steps`` decisions per seed, as ``run`` evaluates them.
+
     Returns:
-        The episode lengths evaluated (those the result already had are skipped unless
-        ``force``).
+        The episode lengths and DARPA tests evaluated (those the result already had are skipped
+        unless ``force``).
 
     Raises:
-        ValueError: no result, a partial or merged result, or policies that are not the
-            result's (nothing is written then).
+        ValueError: no result, a partial or merged result, a DARPA test of a baseline, or
+            policies that are not the result's (nothing is written then).
     """
     from octovox_jax.eval import policy as policy_lib
-    from octovox_jax.experiments.evaluate import evaluate_row
+    from octovox_jax.experiments.evaluate import evaluate_darpa, evaluate_row
 
     out = result_path(row, results_dir)
     if not out.is_file():
@@ -324,11 +330,17 @@ def add_evaluations(
         )
     if r.get("partial"):
         raise ValueError(f"{row.result_name}'s training was cut off: run the row to its end first")
+    if darpa and row.baseline is not None:
+        raise ValueError(f"{row.name} is a baseline: DARPA tests evaluate trained policies only")
     todo = [int(s) for s in eval_steps if force or str(int(s)) not in r["eval"]]
     for s in eval_steps:
         if int(s) not in todo:
             log(f"  [{row.result_name}] already evaluated at {s} decisions (--force redoes it)")
-    if not todo:
+    tests = [t for t in darpa if force or t not in r.get("darpa", {})]
+    for t in darpa:
+        if t not in tests:
+            log(f"  [{row.result_name}] already has DARPA {t} (--force redoes it)")
+    if not todo and not tests:
         return []
     dirs = None
     if row.baseline is None:
@@ -364,20 +376,35 @@ def add_evaluations(
             f"  [{row.result_name}] {steps_n} decisions: objects scanned per seed {objs} "
             f"({ev['seconds']:.0f} s)"
         )
+    for test in tests:
+        log(
+            f"  [{row.result_name}] DARPA {test}: {row.seeds} seed(s) x "
+            f"{row.darpa_episodes} episodes"
+        )
+        res = evaluate_darpa(dirs, test, episodes=row.darpa_episodes, max_steps=row.darpa_steps)
+        res["summary"] = darpa_summary(res["per_seed"])
+        r.setdefault("darpa", {})[test] = res
+        r["darpa_thesis"] = row.darpa_thesis_numbers
+        log(f"  [{row.result_name}] DARPA {test} done ({res['seconds']:.0f} s)")
     sliced = (
         f" --seed-slice {row.first_seed}:{row.first_seed + row.seeds}"
         if row.slice_of is not None
         else ""
     )
+    what = (f" --eval-steps {' '.join(map(str, todo))}" if todo else "") + (
+        f" --darpa {' '.join(tests)}" if tests else ""
+    )
     r["commands"].append(
-        f"python -m octovox_jax.experiments evaluate {row.name}{sliced} --runs {runs_dir} "
-        f"--eval-steps {' '.join(map(str, todo))}  # evaluation: {row.episodes} episodes per "
-        f"seed, on {device_name()}"
+        f"python -m octovox_jax.experiments evaluate {row.name}{sliced} --runs {runs_dir}{what}"
+        f"  # {row.episodes} episodes per seed"
+        + (f", DARPA {row.darpa_episodes} of {row.darpa_steps} decisions" if tests else "")
+        + f", on {device_name()}"
     )
     r["summary"] = summarize_row(row, r["eval"], r["train"])
     write_json(out, r)
-    log(f"  [{row.result_name}] added {', '.join(map(str, todo))} decisions to {out}")
-    return todo
+    added = [f"{n} decisions" for n in todo] + [f"DARPA {t}" for t in tests]
+    log(f"  [{row.result_name}] added {', '.join(added)} to {out}")
+    return [*todo, *tests]
 
 
 def summarize_row(row: Row, evals: dict[str, dict], train: list[dict]) -> dict[str, Any]:

@@ -112,7 +112,7 @@ def test_trained_row_end_to_end(tmp_path, capsys):
     """A trained row on the CPU at a toy budget: two seeds train in one program (train.py),
     are evaluated in depth and in the DARPA obj-goal test, the result reaches the report, its
     claims table and plot, and the row is skipped the next time; `evaluate` adds a longer
-    episode from the exported policies."""
+    episode and a DARPA test from the exported policies."""
     res, runs = tmp_path / "results", tmp_path / "runs"
     base = rows.ROWS["explorer-entropy-8"]
     toy = dataclasses.replace(
@@ -186,6 +186,17 @@ def test_trained_row_end_to_end(tmp_path, capsys):
         assert len(after["eval"]["30"]["per_seed"]) == 2 and "30" in after["summary"]
         assert after["commands"][:-1] == before["commands"]
         assert "evaluate toy-ee8" in after["commands"][-1]
+        # A DARPA test the row has is skipped; --force runs it again from the exported policies,
+        # which gives the training run's very numbers (same actors, same episodes).
+        assert main(["evaluate", "toy-ee8", "--darpa", "obj-goal", *pol]) == 0
+        assert "already has DARPA obj-goal" in capsys.readouterr().out
+        assert main(["evaluate", "toy-ee8", "--darpa", "obj-goal", "--force", *pol]) == 0
+        after = json.loads((res / "toy-ee8.json").read_text())
+        again, first = after["darpa"]["obj-goal"], before["darpa"]["obj-goal"]
+        assert again["per_seed"] == first["per_seed"] and again["summary"] == first["summary"]
+        assert "--darpa obj-goal" in after["commands"][-1]
+        assert main(["evaluate", "toy-ee8", "--darpa", "fire", *pol]) == 2
+        assert "unknown DARPA test 'fire'" in capsys.readouterr().err
         # Policies that are not the evaluated checkpoints are refused, and nothing is written.
         wrong = dict(after)
         wrong["eval"] = {k: {**v, "checkpoint_steps": [1, 1]} for k, v in after["eval"].items()}
