@@ -286,6 +286,40 @@ def train_row(row: Row, run_dir: Path, deadline: float | None, log=print) -> str
     return "finished"
 
 
+def _evaluate_length(row: Row, dirs: list[Path] | None, steps: int, label: str, log) -> dict:
+    """The in-depth evaluation of a row's seeds (``dirs``; None for a baseline) at one episode
+    length, logged under ``label``."""
+    from octovox_jax.experiments.evaluate import evaluate_row
+
+    log(
+        f"  [{label}] evaluating {row.seeds} seed(s) x {row.episodes} episodes of {steps} decisions"
+    )
+    ev = evaluate_row(
+        dirs,
+        agent=row.agent,
+        scene=row.scene,
+        episodes=row.episodes,
+        max_steps=steps,
+        overrides=dict(row.env_overrides),
+        baseline=row.baseline,
+        baseline_seeds=row.seeds,
+    )
+    objs = ", ".join(f"{s['objects_scanned']:.2f}" for s in ev["per_seed"])
+    log(f"  [{label}] {steps} decisions: objects scanned per seed {objs} ({ev['seconds']:.0f} s)")
+    return ev
+
+
+def _evaluate_darpa_test(row: Row, dirs: list[Path], test: str, label: str, log) -> dict:
+    """One DARPA test of a row's seeds with the row's episodes and length, summarized."""
+    from octovox_jax.experiments.evaluate import evaluate_darpa
+
+    log(f"  [{label}] DARPA {test}: {row.seeds} seed(s) x {row.darpa_episodes} episodes")
+    res = evaluate_darpa(dirs, test, episodes=row.darpa_episodes, max_steps=row.darpa_steps)
+    res["summary"] = darpa_summary(res["per_seed"])
+    log(f"  [{label}] DARPA {test} done ({res['seconds']:.0f} s)")
+    return res
+
+
 def add_evaluations(
     row: Row,
     results_dir: Path,
@@ -317,7 +351,6 @@ def add_evaluations(
             policies that are not the result's (nothing is written then).
     """
     from octovox_jax.eval import policy as policy_lib
-    from octovox_jax.experiments.evaluate import evaluate_darpa, evaluate_row
 
     out = result_path(row, results_dir)
     if not out.is_file():
@@ -356,36 +389,12 @@ def add_evaluations(
                 f"the result's evaluations of {list(known)}: not the same checkpoints"
             )
     for steps_n in todo:
-        log(
-            f"  [{row.result_name}] evaluating {row.seeds} seed(s) x {row.episodes} episodes "
-            f"of {steps_n} decisions"
-        )
-        ev = evaluate_row(
-            dirs,
-            agent=row.agent,
-            scene=row.scene,
-            episodes=row.episodes,
-            max_steps=steps_n,
-            overrides=dict(row.env_overrides),
-            baseline=row.baseline,
-            baseline_seeds=row.seeds,
-        )
-        r["eval"][str(steps_n)] = ev
-        objs = ", ".join(f"{s['objects_scanned']:.2f}" for s in ev["per_seed"])
-        log(
-            f"  [{row.result_name}] {steps_n} decisions: objects scanned per seed {objs} "
-            f"({ev['seconds']:.0f} s)"
-        )
+        r["eval"][str(steps_n)] = _evaluate_length(row, dirs, steps_n, row.result_name, log)
     for test in tests:
-        log(
-            f"  [{row.result_name}] DARPA {test}: {row.seeds} seed(s) x "
-            f"{row.darpa_episodes} episodes"
+        r.setdefault("darpa", {})[test] = _evaluate_darpa_test(
+            row, dirs, test, row.result_name, log
         )
-        res = evaluate_darpa(dirs, test, episodes=row.darpa_episodes, max_steps=row.darpa_steps)
-        res["summary"] = darpa_summary(res["per_seed"])
-        r.setdefault("darpa", {})[test] = res
         r["darpa_thesis"] = row.darpa_thesis_numbers
-        log(f"  [{row.result_name}] DARPA {test} done ({res['seconds']:.0f} s)")
     sliced = (
         f" --seed-slice {row.first_seed}:{row.first_seed + row.seeds}"
         if row.slice_of is not None
@@ -461,7 +470,6 @@ def run_row(
     Returns:
         "done", "partial", "skipped" or "interrupted" (no checkpoint to evaluate).
     """
-    from octovox_jax.experiments.evaluate import evaluate_darpa, evaluate_row
 
     if row.same_as:
         raise ValueError(f"row {row.name} shows row {row.same_as}'s result: run that row")
@@ -512,36 +520,14 @@ def run_row(
             )
     evals = {}
     for steps in row.eval_steps:
-        log(
-            f"  [{row.name}] evaluating {row.seeds} seed(s) x {row.episodes} episodes of "
-            f"{steps} decisions"
-        )
-        evals[str(steps)] = evaluate_row(
-            None if row.baseline else seed_dirs(row, run_dir),
-            agent=row.agent,
-            scene=row.scene,
-            episodes=row.episodes,
-            max_steps=steps,
-            overrides=dict(row.env_overrides),
-            baseline=row.baseline,
-            baseline_seeds=row.seeds,
-        )
-        ev = evals[str(steps)]
-        objs = [s["objects_scanned"] for s in ev["per_seed"]]
-        log(
-            f"  [{row.name}] {steps} decisions: objects scanned per seed "
-            + ", ".join(f"{o:.2f}" for o in objs)
-            + f" ({ev['seconds']:.0f} s)"
+        evals[str(steps)] = _evaluate_length(
+            row, None if row.baseline else seed_dirs(row, run_dir), steps, row.name, log
         )
     darpa_results = {}
     for test in row.darpa if row.baseline is None else ():
-        log(f"  [{row.name}] DARPA {test}: {row.seeds} seed(s) x {row.darpa_episodes} episodes")
-        res = evaluate_darpa(
-            seed_dirs(row, run_dir), test, episodes=row.darpa_episodes, max_steps=row.darpa_steps
+        darpa_results[test] = _evaluate_darpa_test(
+            row, seed_dirs(row, run_dir), test, row.name, log
         )
-        res["summary"] = darpa_summary(res["per_seed"])
-        darpa_results[test] = res
-        log(f"  [{row.name}] DARPA {test} done ({res['seconds']:.0f} s)")
     cmds.append(
         f"python -m octovox_jax.experiments run {row.name}"
         + (
