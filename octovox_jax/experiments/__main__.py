@@ -13,6 +13,7 @@ shows them; ``ablations`` and ``all`` too) in order, skipping rows that already 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -96,7 +97,13 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         metavar="DIR",
         help="also copy each trained seed's policy (actor only) and logs to DIR/<row>/ "
-        "(`run --runs DIR --force` evaluates them again without training)",
+        "(`evaluate ROW --runs DIR` adds evaluations from them without training)",
+    )
+    r.add_argument(
+        "--shared-device",
+        action="store_true",
+        help="say that other programs use the device meanwhile (recorded in the result; status "
+        "then leaves its rates out of its estimates)",
     )
     ev = sub.add_parser(
         "evaluate",
@@ -205,8 +212,15 @@ def main(argv: list[str] | None = None) -> int:
                 for line in training:
                     print(f"{'':34s}   {line}")
                 continue
+            lacks = (
+                runner.missing_evaluations(
+                    r, json.loads(runner.result_path(r, args.results).read_text())
+                )
+                if done
+                else []
+            )
             when = (
-                "done"
+                "done" + (f"; not evaluated yet: {', '.join(lacks)} (evaluate)" if lacks else "")
                 if done
                 else (
                     "missing, needs ~?"
@@ -333,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
                 log=_log,
                 eval_reserve_s=args.eval_reserve,
                 export_dir=args.export_policies,
+                shared_device=args.shared_device,
             )
         except RuntimeError as e:  # the trainer printed its own error above
             print(f"error: {e}", file=sys.stderr)

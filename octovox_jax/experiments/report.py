@@ -15,7 +15,7 @@ from typing import Any
 from octovox_jax.experiments import stats
 from octovox_jax.experiments.claims import claims_section
 from octovox_jax.experiments.rows import ROWS, tables
-from octovox_jax.experiments.runner import LOGGED_UPDATES
+from octovox_jax.experiments.runner import LOGGED_UPDATES, missing_evaluations
 
 # (column title, our metric key, thesis key, digits)
 COLUMNS = {
@@ -370,6 +370,22 @@ def render(results_dir: str | Path, plots: bool = True) -> str:
     missing = [n for n, r in ROWS.items() if not r.same_as and n not in results]
     if missing:
         parts += ["## Not run yet", "", ", ".join(f"`{n}`" for n in missing), ""]
+    lacking = {
+        n: missing_evaluations(ROWS[n], r)
+        for n, r in results.items()
+        if n in ROWS and not ROWS[n].same_as
+    }
+    lacking = {n: v for n, v in lacking.items() if v}
+    if lacking:
+        parts += [
+            "## Evaluations not run yet",
+            "",
+            "Rows with a result that lacks some of the evaluations the row defines "
+            "(`python -m octovox_jax.experiments evaluate` adds them from the row's policies):",
+            "",
+            *(f"- `{n}`: {', '.join(v)}" for n, v in lacking.items()),
+            "",
+        ]
     parts += ["## Where each number comes from", ""]
     for name, r in results.items():
         dev = r.get("device", "?")

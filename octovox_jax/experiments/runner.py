@@ -73,6 +73,15 @@ def is_done(row: Row, results_dir: Path) -> bool:
         return False
 
 
+def missing_evaluations(row: Row, result: dict) -> list[str]:
+    """What a row defines but its result lacks: episode lengths (``"5000 decisions"``) and DARPA
+    tests (``"DARPA obj-goal"``), e.g. after ``run --eval-steps 1000 --darpa none``; ``evaluate``
+    adds them from the row's policies."""
+    steps = [f"{n} decisions" for n in row.eval_steps if str(n) not in result.get("eval", {})]
+    darpa = [] if row.baseline else [t for t in row.darpa if t not in result.get("darpa", {})]
+    return steps + [f"DARPA {t}" for t in darpa]
+
+
 def device_name() -> str:
     """The accelerator (or CPU) the runner's JAX sees, in words."""
     import jax
@@ -460,6 +469,7 @@ def run_row(
     log=print,
     eval_reserve_s: float = 0.0,
     export_dir: Path | None = None,
+    shared_device: bool = False,
 ) -> str:
     """Train, evaluate and record one row.
 
@@ -512,6 +522,8 @@ def run_row(
                     "peak_rss_gb": p.get("peak_rss_gb"),
                     # steps_per_s, compile_s and train_s time the last invocation only
                     "resumed_from_update": _resumed_from(d),
+                    # another program ran on the same device meanwhile (``run --shared-device``)
+                    "shared_device": shared_device,
                     "final_objects_scanned": _last_mean(recs, "episode/objects_scanned"),
                     "final_return": _last_mean(recs, "episode/return"),
                     "logged_in_training": training_logged(recs),
@@ -787,8 +799,9 @@ def estimate_seconds(row: Row, results_dir: Path, as_slices: bool = False) -> fl
         # A merged row's rates come from its slices' programs, not from one of row.seeds seeds.
         if r.get("seeds") != row.seeds or not r.get("train") or r.get("slices"):
             continue
-        # A resumed training's rate and overhead time its last few updates, not a row's run.
-        if any(t.get("resumed_from_update") for t in r["train"]):
+        # A resumed training's rate and overhead time its last few updates, not a row's run; a
+        # training that shared its device ran slower than the device runs one.
+        if any(t.get("resumed_from_update") or t.get("shared_device") for t in r["train"]):
             continue
         s = r["summary"].get("train_steps_per_s") or {}
         if s.get("mean"):

@@ -335,7 +335,8 @@ def test_status_shows_what_the_runs_folder_holds(tmp_path, capsys):
 
 def test_estimate_leaves_out_resumed_trainings(tmp_path):
     """A training resumed from a checkpoint times only its last invocation (ee8-ablate-sensor:
-    the last 9 of 228 updates), so status does not estimate a row from its rate."""
+    the last 9 of 228 updates), and one that shared its device (`run --shared-device`) ran
+    slower than the device runs one, so status does not estimate a row from their rates."""
     import shutil
 
     res = REPO / "experiments" / "results"
@@ -347,6 +348,10 @@ def test_estimate_leaves_out_resumed_trainings(tmp_path):
     (tmp_path / "ee8-ablate-sensor.json").write_text(json.dumps(resumed))
     assert runner.estimate_seconds(row, tmp_path) == pytest.approx(alone)
     resumed["train"][0]["resumed_from_update"] = None  # as if it had run in one invocation
+    assert resumed["train"][0]["shared_device"]  # it also ran beside another training
+    (tmp_path / "ee8-ablate-sensor.json").write_text(json.dumps(resumed))
+    assert runner.estimate_seconds(row, tmp_path) == pytest.approx(alone)
+    resumed["train"][0]["shared_device"] = False  # one invocation, the device its own
     (tmp_path / "ee8-ablate-sensor.json").write_text(json.dumps(resumed))
     assert runner.estimate_seconds(row, tmp_path) != pytest.approx(alone)
     config = tmp_path / "run"
@@ -375,3 +380,31 @@ def test_ablation_table_shows_the_base_rows_seeds():
     assert "explorer-entropy-8" not in report.ablation_table(
         {"ee8-ablate-sensor": results["ee8-ablate-sensor"]}
     )
+
+
+def test_missing_evaluations_of_done_rows(capsys):
+    """A row run with fewer evaluations than it defines (`--eval-steps 1000 --darpa none`) is
+    done, and status and the report say which evaluations it lacks."""
+    res = REPO / "experiments" / "results"
+    ee8 = json.loads((res / "explorer-entropy-8.json").read_text())
+    row = rows.ROWS["explorer-entropy-8"]
+    assert row.eval_steps == (1000, 5000) and set(ee8["eval"]) == {"1000"}
+    assert runner.missing_evaluations(row, ee8) == [
+        f"DARPA {t}" if isinstance(t, str) else f"{t} decisions" for t in (5000, *row.darpa)
+    ]
+    blind = json.loads((res / "blind-agent-voxel.json").read_text())
+    assert runner.missing_evaluations(rows.ROWS["blind-agent-voxel"], blind) == []
+    random = json.loads((res / "random.json").read_text())
+    assert (
+        runner.missing_evaluations(
+            dataclasses.replace(rows.ROWS["random"], darpa=("obj-goal",)), random
+        )
+        == []
+    )
+    assert main(["status", "--results", str(res)]) == 0
+    line = next(
+        x for x in capsys.readouterr().out.splitlines() if x.startswith("explorer-entropy-8 ")
+    )
+    assert "done; not evaluated yet: 5000 decisions, DARPA obj-goal, DARPA env-goal" in line
+    text = (REPO / "experiments" / "REPORT.md").read_text()
+    assert "- `explorer-entropy-8`: 5000 decisions, DARPA obj-goal, DARPA env-goal" in text
