@@ -262,7 +262,8 @@ def ablation_table(results: dict[str, dict]) -> str:
 
 def table_entries(results: dict[str, dict], table: str) -> list[dict]:
     """The result of each row of a thesis table that has one, labelled by the row and carrying
-    the row's current thesis numbers (a ``same_as`` row shows its source row's result)."""
+    the row's current thesis numbers as that table prints them (a ``same_as`` row shows its
+    source row's result)."""
     out = []
     for row in ROWS.values():
         if row.ablation_of or table not in row.tables:
@@ -275,7 +276,7 @@ def table_entries(results: dict[str, dict], table: str) -> list[dict]:
             {
                 **r,
                 "label": label,
-                "thesis": row.thesis_numbers,
+                "thesis": row.thesis_for(table),
                 "darpa_thesis": row.darpa_thesis_numbers,
             }
         )

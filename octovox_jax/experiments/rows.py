@@ -35,6 +35,9 @@ class Row:
         eval_steps: episode lengths (decisions) the trained policy is evaluated at.
         episodes: evaluation episodes per seed and episode length.
         thesis: the thesis' published numbers for this line (column -> value).
+        thesis_by_table: the row's line in one of its tables where it differs from ``thesis``
+            (table -> columns), for a line the thesis prints twice with other values (the
+            random agent: 89 % episode length in Table 4.2, 100 % in Table 4.4).
         ablation_of: the row this one changes one mechanism of, if any.
         note: what the row tests.
         darpa: DARPA tests ("obj-goal", "env-goal") the trained seeds also take, right after
@@ -63,6 +66,7 @@ class Row:
     eval_steps: tuple[int, ...] = (1000,)
     episodes: int = 100
     thesis: tuple[tuple[str, float], ...] = ()
+    thesis_by_table: tuple[tuple[str, tuple[tuple[str, float], ...]], ...] = ()
     ablation_of: str | None = None
     note: str = ""
     darpa: tuple[str, ...] = ()
@@ -102,6 +106,12 @@ class Row:
     @property
     def thesis_numbers(self) -> dict[str, float]:
         return dict(self.thesis)
+
+    def thesis_for(self, table: str) -> dict[str, float]:
+        """The thesis' numbers for this row as printed in ``table`` (``thesis_by_table``'s line
+        of that table where it has one, else ``thesis``)."""
+        own = dict(self.thesis_by_table).get(table)
+        return dict(own) if own is not None else self.thesis_numbers
 
     @property
     def darpa_thesis_numbers(self) -> dict[str, dict[str, float]]:
@@ -285,6 +295,7 @@ def _rows() -> dict[str, Row]:
                 ("objects_scanned_sd", 0.15),
                 ("leaves_visited", 0.01),
             ),
+            thesis_by_table=(("4.4", _octree(100, 0.01, 0, 0)),),
             note="uniform random actions (Tables 4.2 and 4.4 give 89 % and 100 % length)",
         ),
         # Tables 4.9 and 4.10: the small island (its grid sensor reaches 8 m).

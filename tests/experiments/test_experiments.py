@@ -408,3 +408,19 @@ def test_missing_evaluations_of_done_rows(capsys):
     assert "done; not evaluated yet: 5000 decisions, DARPA obj-goal, DARPA env-goal" in line
     text = (REPO / "experiments" / "REPORT.md").read_text()
     assert "- `explorer-entropy-8`: 5000 decisions, DARPA obj-goal, DARPA env-goal" in text
+
+
+def test_a_row_printed_twice_carries_each_tables_numbers():
+    """The thesis prints the random agent in Table 4.2 (89 % episode length, 0.14 objects) and in
+    Table 4.4 (100 %, 0.01 leaves, no volume): each table shows its own line."""
+    res = REPO / "experiments" / "results"
+    results = {"random": json.loads((res / "random.json").read_text())}
+    (t42,) = report.table_entries(results, "4.2")
+    (t44,) = report.table_entries(results, "4.4")
+    assert t42["thesis"]["episode_length_pct"] == 89 and t42["thesis"]["objects_scanned"] == 0.14
+    assert t44["thesis"] == {
+        "episode_length_pct": 100,
+        "leaves_visited": 0.01,
+        "leaves_visited_pct": 0,
+        "visited_volume": 0,
+    }
