@@ -155,6 +155,17 @@ def _parser() -> argparse.ArgumentParser:
 DARPA_TESTS = ("obj-goal", "env-goal")
 
 
+def _bad_darpa(tests, also_valid: str = "") -> bool:
+    """Print the one-line error for the first unknown DARPA test in ``tests``; True if any."""
+    bad = [t for t in tests if t not in DARPA_TESTS]
+    if bad:
+        print(
+            f"error: unknown DARPA test {bad[0]!r}; valid: {', '.join(DARPA_TESTS)}{also_valid}",
+            file=sys.stderr,
+        )
+    return bool(bad)
+
+
 def _log(line: str) -> None:
     print(line, flush=True)
 
@@ -273,12 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.darpa is not None:
         tests = () if args.darpa == ["none"] else tuple(args.darpa)
-        bad = [t for t in tests if t not in DARPA_TESTS]
-        if bad:
-            print(
-                f"error: unknown DARPA test {bad[0]!r}; valid: {', '.join(DARPA_TESTS)}, none",
-                file=sys.stderr,
-            )
+        if _bad_darpa(tests, ", none"):
             return 2
         changes["darpa"] = tests
     seed_slice = None
@@ -374,12 +380,7 @@ def _evaluate(args, selected: list[rows_lib.Row]) -> int:
     if bad:
         print(f"error: --eval-steps must be positive, got {bad[0]}", file=sys.stderr)
         return 2
-    wrong = [t for t in args.darpa if t not in DARPA_TESTS]
-    if wrong:
-        print(
-            f"error: unknown DARPA test {wrong[0]!r}; valid: {', '.join(DARPA_TESTS)}",
-            file=sys.stderr,
-        )
+    if _bad_darpa(args.darpa):
         return 2
     if not args.eval_steps and not args.darpa:
         print("error: evaluate needs --eval-steps N... or --darpa TEST...", file=sys.stderr)

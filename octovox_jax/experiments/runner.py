@@ -295,6 +295,13 @@ def train_row(row: Row, run_dir: Path, deadline: float | None, log=print) -> str
     return "finished"
 
 
+def _slice_arg(row: Row) -> str:
+    """`` --seed-slice A:B`` for a seed slice of a row, else nothing (for the recorded commands)."""
+    if row.slice_of is None:
+        return ""
+    return f" --seed-slice {row.first_seed}:{row.first_seed + row.seeds}"
+
+
 def _evaluate_length(row: Row, dirs: list[Path] | None, steps: int, label: str, log) -> dict:
     """The in-depth evaluation of a row's seeds (``dirs``; None for a baseline) at one episode
     length, logged under ``label``."""
@@ -404,16 +411,12 @@ def add_evaluations(
             row, dirs, test, row.result_name, log
         )
         r["darpa_thesis"] = row.darpa_thesis_numbers
-    sliced = (
-        f" --seed-slice {row.first_seed}:{row.first_seed + row.seeds}"
-        if row.slice_of is not None
-        else ""
-    )
     what = (f" --eval-steps {' '.join(map(str, todo))}" if todo else "") + (
         f" --darpa {' '.join(tests)}" if tests else ""
     )
     r["commands"].append(
-        f"python -m octovox_jax.experiments evaluate {row.name}{sliced} --runs {runs_dir}{what}"
+        f"python -m octovox_jax.experiments evaluate {row.name}{_slice_arg(row)} --runs {runs_dir}"
+        f"{what}"
         f"  # {row.episodes} episodes per seed"
         + (f", DARPA {row.darpa_episodes} of {row.darpa_steps} decisions" if tests else "")
         + f", on {device_name()}"
@@ -541,12 +544,7 @@ def run_row(
             row, seed_dirs(row, run_dir), test, row.name, log
         )
     cmds.append(
-        f"python -m octovox_jax.experiments run {row.name}"
-        + (
-            f" --seed-slice {row.first_seed}:{row.first_seed + row.seeds}"
-            if row.slice_of is not None
-            else ""
-        )
+        f"python -m octovox_jax.experiments run {row.name}{_slice_arg(row)}"
         + f"  # evaluation: {row.episodes} "
         f"episodes per seed at {', '.join(map(str, row.eval_steps))} decisions"
         + (
