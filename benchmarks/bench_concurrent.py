@@ -173,6 +173,7 @@ def main() -> None:
         "jax": first["jax"],
         "backend": first["backend"],
         "devices": first["devices"],
+        "host": first.get("host"),
         "time": time.strftime("%Y-%m-%d %H:%M:%S"),
         "mem_fraction": args.mem_fraction,
         "rows": rows,

@@ -157,6 +157,8 @@ def main() -> None:
             "cpu_count": os.cpu_count(),
             "jax_backend": jax.default_backend(),
             "devices": [str(d) for d in jax.devices()],
+            "device_kind": jax.devices()[0].device_kind,
+            "xla_flags": os.environ.get("XLA_FLAGS"),
             "jax": jax.__version__,
         },
         "config": dataclasses.asdict(config),

@@ -46,7 +46,7 @@ import time
 
 import jax
 import numpy as np
-from suite import profile, timing, workloads
+from suite import machine, profile, timing, workloads
 
 from octovox_jax.rl.icm import ICMConfig
 from octovox_jax.rl.networks import CONV_IMPLS, NetworkConfig, resolve_conv_impl
@@ -457,6 +457,7 @@ def main() -> None:
         "jax": jax.__version__,
         "backend": backend,
         "devices": [str(d) for d in jax.devices()],
+        "host": machine.describe_machine(),
         "time": time.strftime("%Y-%m-%d %H:%M:%S"),
         "results": results,
     }
