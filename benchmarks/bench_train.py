@@ -128,6 +128,7 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
         "num_epochs": cfg.num_epochs,
         "hidden_units": cfg.network.hidden_units,
         "conv_impl": resolve_conv_impl(cfg.network.conv_impl),
+        "fuse_bodies": cfg.network.fuse_bodies,
         "num_layers": cfg.network.num_layers,
         "vis_encode_type": cfg.network.vis_encode_type,
         "icm": cfg.use_icm,
@@ -343,6 +344,7 @@ def ppo_config(args, num_envs: int, use_icm: bool) -> PPOConfig:
             num_layers=2,
             vis_encode_type="simple",
             conv_impl=args.conv_impl,
+            fuse_bodies=args.fuse_bodies,
         ),
         use_icm=use_icm,
         icm=ICMConfig(),
@@ -375,6 +377,11 @@ def main() -> None:
         choices=CONV_IMPLS,
         help="the encoders' convolutions: XLA convolutions (lax), patches @ kernel (matmul), or "
         "auto (matmul on the CPU, lax elsewhere)",
+    )
+    ap.add_argument(
+        "--fuse-bodies",
+        action="store_true",
+        help="the actor's and critic's bodies as one vmapped program (train.py's --fuse-bodies)",
     )
     ap.add_argument("--chunk", type=int, default=1, help="updates per timed call")
     ap.add_argument("--warmup", type=int, default=0, help="untimed calls after compiling")

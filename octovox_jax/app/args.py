@@ -123,6 +123,12 @@ class TrainArgs:
         "the CPU, lax elsewhere); the same function and parameters either way",
         choices=_conv_impls,
     )
+    fuse_bodies: bool = _arg(
+        False,
+        "PPO: run the actor's and the critic's bodies as one vmapped program over their stacked "
+        "parameters (the same function and parameters)",
+        action="store_true",
+    )
     image_dtype: str = _arg(
         "uint8", "rollout-buffer dtype of the grid observation (rl.storage)", choices=_image_dtypes
     )

@@ -194,11 +194,17 @@ def build_config(
             update buffer), with its one-line message.
     """
     network = NetworkConfig(
-        args.hidden_units, args.num_layers, args.vis_encode_type, conv_impl=args.conv_impl
+        args.hidden_units,
+        args.num_layers,
+        args.vis_encode_type,
+        conv_impl=args.conv_impl,
+        fuse_bodies=args.fuse_bodies,
     )
     if algorithm == "sac":
         if args.icm:
             raise UsageError("--icm: the SAC trainer has no curiosity signal (PPO has)")
+        if args.fuse_bodies:
+            raise UsageError("--fuse-bodies: PPO's actor and critic only (SAC's networks differ)")
         cfg = SACConfig(
             num_envs=args.num_envs,
             rollout_length=args.rollout_length,

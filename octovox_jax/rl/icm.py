@@ -89,9 +89,16 @@ class ICM(nn.Module):
     def __call__(
         self, obs: Obs, next_obs: Obs, actions: jax.Array
     ) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """Returns ``(predicted phi(s') [N, E], phi(s') [N, E], predicted action [N, A])``."""
-        phi = self.encode(obs)
-        phi_next = self.encode(next_obs)
+        """Returns ``(predicted phi(s') [N, E], phi(s') [N, E], predicted action [N, A])``.
+
+        s and s' go through the encoder as one batch of 2N: the same per-sample arithmetic as
+        two calls, in half as many (twice as large) kernels, which is what a GPU minibatch of
+        1024 samples is short of.
+        """
+        n = jax.tree.leaves(obs)[0].shape[0]
+        both = jax.tree.map(lambda a, b: jnp.concatenate([a, b], axis=0), obs, next_obs)
+        phi_both = self.encode(both)
+        phi, phi_next = phi_both[:n], phi_both[n:]
         return self.predict_next(phi, actions), phi_next, self.predict_action(phi, phi_next)
 
 

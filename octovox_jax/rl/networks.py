@@ -41,6 +41,9 @@ class NetworkConfig:
     num_layers: int = 2  # num_layers 2
     vis_encode_type: str = "simple"  # vis_encode_type simple
     conv_impl: str = "auto"  # convolutions as XLA convs ("lax") or patches @ kernel ("matmul")
+    # PPO's actor and critic bodies as one program vmapped over their stacked parameters (one
+    # set of twice-as-wide kernels instead of two); the same function and parameters either way.
+    fuse_bodies: bool = False
 
     def __post_init__(self):
         if self.conv_impl not in CONV_IMPLS:
@@ -392,6 +395,30 @@ class ActorCritic:
     def value(self, params: dict, obs: Obs) -> jax.Array:
         """f32[N, num_value_heads] value estimates."""
         return self.critic.apply({"params": params["critic"]}, obs)
+
+    def policy_and_value(self, params: dict, obs: Obs) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``(mean f32[N, A], log_std f32[A], values f32[N, num_value_heads])`` at ``obs``.
+
+        With ``cfg.fuse_bodies`` the two bodies (same architecture, own parameters) run as one
+        ``vmap`` over their stacked parameters, so each layer is one kernel for both networks;
+        the heads are the modules' own dense layers. Otherwise ``policy`` and ``value``.
+        """
+        if not self.cfg.fuse_bodies:
+            mean, log_std = self.policy(params, obs)
+            return mean, log_std, self.value(params, obs)
+        pa, pc = params["actor"], params["critic"]
+        stacked = jax.tree.map(
+            lambda a, c: jnp.stack([a, c]), pa["NetworkBody_0"], pc["NetworkBody_0"]
+        )
+        body = NetworkBody(self.cfg)
+        h = jax.vmap(lambda p: body.apply({"params": p}, obs))(stacked)  # [2, N, hidden]
+
+        def linear(x, p):
+            return x @ p["kernel"] + p["bias"]
+
+        mean = linear(h[0], pa["mu"])
+        heads = [linear(h[1], pc[f"value_head_{i}"]) for i in range(self.num_value_heads)]
+        return mean, pa["log_std"], jnp.concatenate(heads, axis=-1)
 
 
 def example_obs(observation_size: Mapping[str, tuple[int, ...] | int], batch: int = 1) -> dict:

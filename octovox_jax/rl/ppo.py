@@ -350,6 +350,12 @@ class PPOTrainer:
                 noise = self._local_slice(
                     jax.random.normal(step_key, (cfg.num_envs, self.action_size), jnp.float32)
                 )
+                if ac.cfg.fuse_bodies:
+                    mean, log_std, value = ac.policy_and_value(params, seen)
+                    action = mean + jnp.exp(log_std) * noise
+                    log_prob = gaussian_log_prob(action, mean, log_std)
+                    env_action = policy.env_action(mean, log_std, noise)
+                    return env_action, (stored, action, log_prob, value)
                 env_action, action, log_prob = policy.sample(params["actor"], seen, noise)
                 return env_action, (stored, action, log_prob, ac.value(params, seen))
 
@@ -549,12 +555,11 @@ class PPOTrainer:
         return jax.lax.scan(epoch, carry, jax.random.split(key, cfg.num_epochs))
 
     def _ppo_loss(self, params, batch: Batch, beta, clip_eps, hp: PPOHParams):
-        mean, log_std = self.ac.policy(params, batch.obs)
+        mean, log_std, values = self.ac.policy_and_value(params, batch.obs)
         log_probs = gaussian_log_prob(batch.actions, mean, log_std)
         policy_loss, approx_kl, clip_frac = clipped_surrogate_loss(
             log_probs, batch.log_probs, batch.advantages, clip_eps, self.cfg.per_dim_ratio
         )
-        values = self.ac.value(params, batch.obs)
         value_loss = clipped_value_loss(values, batch.values, batch.returns, clip_eps)
         entropy = jnp.mean(gaussian_entropy(log_std))
         loss = policy_loss + hp.value_coef * value_loss - beta * entropy

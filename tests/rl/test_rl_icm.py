@@ -88,3 +88,34 @@ def test_intrinsic_rewards_match_numpy_and_are_capped():
         )
     )
     np.testing.assert_allclose(capped, 1.0, rtol=1e-6)
+
+
+def test_batched_encoding_matches_two_encoder_calls_with_a_grid():
+    """__call__ encodes s and s' as one batch; losses and gradients equal encoding each apart."""
+    rng = np.random.default_rng(1)
+    n = 5
+    grid = lambda: jnp.asarray(rng.integers(0, 2, size=(n, 27, 60, 4)), jnp.float32)  # noqa: E731
+    obs = {"state": jnp.asarray(rng.normal(size=(n, 7)), jnp.float32), "grid": grid()}
+    nxt = {"state": jnp.asarray(rng.normal(size=(n, 7)), jnp.float32), "grid": grid()}
+    actions = jnp.asarray(rng.normal(size=(n, 4)), jnp.float32)
+    mask = jnp.asarray([1, 0, 1, 1, 1], jnp.float32)
+    icm = ICM(ICMConfig(encoding_size=16, num_layers=1, model_hidden=8), action_size=4)
+    params = icm.init(jax.random.PRNGKey(3), obs, nxt, actions)["params"]
+
+    def apart(p):
+        enc = lambda o: icm.apply({"params": p}, o, method=ICM.encode)  # noqa: E731
+        phi, phi_next = enc(obs), enc(nxt)
+        pred_next = icm.apply({"params": p}, phi, actions, method=ICM.predict_next)
+        pred_a = icm.apply({"params": p}, phi, phi_next, method=ICM.predict_action)
+        fwd = jnp.sum(0.5 * jnp.sum((phi_next - pred_next) ** 2, -1) * mask) / mask.sum()
+        inv = jnp.sum(jnp.sum((actions - pred_a) ** 2, -1) * mask) / mask.sum()
+        return 10 * (0.2 * fwd + 0.8 * inv)
+
+    def batched(p):
+        return icm_loss(icm, p, obs, nxt, actions, mask)[0]
+
+    l0, g0 = jax.value_and_grad(apart)(params)
+    l1, g1 = jax.value_and_grad(batched)(params)
+    np.testing.assert_allclose(float(l1), float(l0), rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g0), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)

@@ -178,3 +178,33 @@ def test_conv_implementations_agree_vmapped_over_seeds():
             np.testing.assert_allclose(float(val[s]), np.sum(y**2), rtol=1e-4, err_msg=impl)
             g = np.asarray(grads["params"]["kernel"][s])
             np.testing.assert_allclose(g, grad, rtol=1e-3, atol=1e-3 * np.abs(grad).max())
+
+
+@pytest.mark.parametrize("impl", ["lax", "matmul"])
+def test_fused_bodies_compute_the_actor_and_critic_modules(impl):
+    """``fuse_bodies`` vmaps one body over the stacked actor and critic parameters; its mean,
+    log std and values, and their gradients, are the two modules' own."""
+    rng = np.random.default_rng(2)
+    obs = {
+        "grid": jnp.asarray(rng.integers(0, 2, size=(4, 27, 60, 4)), jnp.float32),
+        "state": jnp.asarray(rng.normal(size=(4, 9)), jnp.float32),
+    }
+    plain = ActorCritic(NetworkConfig(32, 2, conv_impl=impl), action_size=4, num_value_heads=2)
+    fused = ActorCritic(
+        NetworkConfig(32, 2, conv_impl=impl, fuse_bodies=True), action_size=4, num_value_heads=2
+    )
+    params = plain.init(jax.random.PRNGKey(5), obs)
+
+    def loss(ac, p):
+        mean, log_std, values = ac.policy_and_value(p, obs)
+        return jnp.sum(mean**2) + jnp.sum(log_std) + jnp.sum(jnp.sin(values))
+
+    mean, log_std = plain.policy(params, obs)
+    want = (mean, log_std, plain.value(params, obs))
+    for a, b in zip(fused.policy_and_value(params, obs), want, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    g_plain = jax.grad(functools.partial(loss, plain))(params)
+    g_fused = jax.grad(functools.partial(loss, fused))(params)
+    assert jax.tree.structure(g_fused) == jax.tree.structure(g_plain)
+    for a, b in zip(jax.tree.leaves(g_fused), jax.tree.leaves(g_plain), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)

@@ -174,6 +174,29 @@ def test_icm_with_grid_observations():
     assert float(loss(runner.icm_params)) < float(loss(initial.icm_params))
 
 
+def test_fused_bodies_train_as_the_separate_ones():
+    """``fuse_bodies`` changes how the actor and critic bodies run, not what they compute: the
+    same seed trains to the same parameters and metrics (up to float rounding)."""
+    env = PointMassEnv(PointMassConfig(grid=True))
+    out = {}
+    for fuse in (False, True):
+        cfg = PPOConfig(
+            num_envs=8,
+            rollout_length=8,
+            minibatch_size=32,
+            num_epochs=2,
+            total_steps=8 * 8 * 3,
+            network=NetworkConfig(hidden_units=16, num_layers=1, fuse_bodies=fuse),
+        )
+        trainer = PPOTrainer(env, cfg)
+        out[fuse] = trainer.chunk_fn(3)(trainer.init_fn(jax.random.PRNGKey(0)), PPOHParams())
+    (r0, m0), (r1, m1) = out[False], out[True]
+    for a, b in zip(jax.tree.leaves(r1.params), jax.tree.leaves(r0.params), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+    for k in ("losses/policy", "losses/value", "policy/value_estimate"):
+        np.testing.assert_allclose(np.asarray(m1[k]), np.asarray(m0[k]), rtol=1e-3, atol=1e-5)
+
+
 def test_config_errors_are_clear():
     with pytest.raises(ValueError, match="must divide"):
         PPOConfig(num_envs=10, rollout_length=3, minibatch_size=7)
