@@ -10,6 +10,7 @@ and returns. Checkpoints are written every ``--checkpoint-every`` updates or
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import os
@@ -46,6 +47,10 @@ from octovox_jax.rl.logger import (
 )
 
 POLL_S = 0.05  # how often the host loop looks for a finished chunk or a Ctrl-C
+# Chunks queued at once, per backend (default 2: the next chunk waits on the device, not on the
+# host's polling and logging). The CPU keeps one: there the host and the "device" share the cores,
+# and a stopped run would wait for a whole extra chunk (a minute at 2048 envs) before it exits.
+IN_FLIGHT = {"cpu": 1}
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 if TYPE_CHECKING:
@@ -396,6 +401,7 @@ class HostLoop:
         self.rate = 0.0  # env steps per second of training so far (all seeds)
         self.interrupted = False
         self.last_ckpt, self.last_ckpt_time = 0, 0.0  # update and monotonic time of the newest
+        self.in_flight = IN_FLIGHT.get(jax.default_backend(), 2)
 
     def run(self, runner, hp, done: int):
         """Train from update ``done`` on; returns ``(runner, updates done)``.
@@ -478,22 +484,39 @@ class HostLoop:
         return not (self.stop.is_set() and not _ready(pending))
 
     def _train(self, compiled, runner, hp, done: int):
-        """The chunks; returns ``(runner, updates done, write failure or None)``."""
+        """The chunks; returns ``(runner, updates done, write failure or None)``.
+
+        On a GPU two chunks are in flight (``IN_FLIGHT``): the next one is queued on the outputs
+        of the one before it (not computed yet) before the host waits for, reads and logs the
+        first, so the device does not sit idle while the host notices a finished chunk and
+        dispatches the next. A stop or a write failure abandons the queued chunk; the last
+        finished update is what is kept.
+        """
         n, end = self.cadence.chunk, self.cadence.end
         start = done
         t_start = time.perf_counter()
-        pending = compiled(runner, hp)
+        queue = collections.deque([compiled(runner, hp)])
+        queued = done + n  # the update the newest queued chunk ends at
         t_sent = t_start
         last_chunk_s = None
-        while pending is not None:
-            if not self._wait(pending, done, t_sent, last_chunk_s):
+
+        def refill(last):
+            nonlocal queued
+            while len(queue) < self.in_flight and queued < end and not self.stop.is_set():
+                last = queue[-1][0] if queue else last
+                queue.append(compiled(last, hp))
+                queued += n
+
+        refill(runner)
+        while queue:
+            if not self._wait(queue[0], done, t_sent, last_chunk_s):
                 self.interrupted = True
                 break
-            new_runner, metrics = pending
+            new_runner, metrics = queue.popleft()
             t_done = time.perf_counter()
             done += n
             # Queue the next chunk before the host reads and logs this one.
-            pending = compiled(new_runner, hp) if done < end and not self.stop.is_set() else None
+            refill(new_runner)
             chunk_s, t_sent = t_done - t_sent, t_done
             last_chunk_s = chunk_s
             self.timing.train_s = t_done - t_start
@@ -505,7 +528,7 @@ class HostLoop:
                 return runner, done, failure
             if self.stop.is_set():
                 self.interrupted = True
-                pending = None
+                break
         return runner, done, None
 
     def _report(self, metrics, done: int, start: int, chunk_s: float) -> RunWriteError | None:

@@ -283,6 +283,36 @@ def test_a_vmapped_seed_matches_its_single_seed_run(tmp_path):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-6)
 
 
+def test_chunks_queued_ahead_train_the_same_run(monkeypatch, finished_run, tmp_path):
+    """With several chunks in flight (a GPU's ``IN_FLIGHT``), the run logs the same updates and
+    ends at the same state, bitwise, as the one-at-a-time run; ``--stop-after-updates`` stops
+    the queue at its update."""
+    from octovox_jax.app import loop
+    from octovox_jax.app.train import _toy_env, build_config, parse_args
+    from octovox_jax.rl.ppo import PPOTrainer
+
+    monkeypatch.setitem(loop.IN_FLIGHT, jax.default_backend(), 3)
+    out, _ = finished_run
+    ahead = tmp_path / "ahead"
+    assert train.main(toy_argv(ahead, 4, "--checkpoint-every", "2")) == 0
+    trainer = PPOTrainer(_toy_env(), build_config(parse_args(toy_argv(tmp_path, 4)))[0])
+    target = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    for name in ("ckpt-0000000002", "ckpt-0000000004"):
+        a, _ = load_checkpoint(ahead / "checkpoints" / name, target)
+        b, _ = load_checkpoint(out / "checkpoints" / name, target)
+        assert leaves_equal(a, b), name
+
+    def losses(run):
+        rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+        return [(r["update"], r["losses/policy"], r["losses/value"]) for r in rows]
+
+    assert losses(ahead) == losses(out)
+    stopped = tmp_path / "stopped"
+    assert train.main(toy_argv(stopped, 4, "--stop-after-updates", "3")) == 0
+    assert [u for u, _, _ in losses(stopped)] == [1, 2, 3]
+    assert list_checkpoints(stopped)[-1].name == "ckpt-0000000003"
+
+
 def test_ctrl_c_writes_a_checkpoint_and_the_run_resumes(tmp_path):
     out = tmp_path / "sigint"
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
