@@ -382,6 +382,7 @@ class HostLoop:
         cadence: when to stop and checkpoint.
         stop: set (by ``StopFlag``) to checkpoint the last finished update and return.
         log: where the console lines go.
+        in_flight: chunks queued at once (default: ``IN_FLIGHT`` of the backend).
     """
 
     def __init__(
@@ -391,6 +392,7 @@ class HostLoop:
         cadence: Cadence,
         stop: StopFlag | threading.Event,
         log: Callable[[str], None],
+        in_flight: int | None = None,
     ):
         self.chunk, self.files, self.cadence, self.stop, self.log = chunk, files, cadence, stop, log
         self.cfg = files.cfg
@@ -401,7 +403,7 @@ class HostLoop:
         self.rate = 0.0  # env steps per second of training so far (all seeds)
         self.interrupted = False
         self.last_ckpt, self.last_ckpt_time = 0, 0.0  # update and monotonic time of the newest
-        self.in_flight = IN_FLIGHT.get(jax.default_backend(), 2)
+        self.in_flight = in_flight or IN_FLIGHT.get(jax.default_backend(), 2)
 
     def run(self, runner, hp, done: int):
         """Train from update ``done`` on; returns ``(runner, updates done)``.

@@ -49,6 +49,7 @@ RESUME_MAY_CHANGE = (
     "checkpoint_minutes",
     "keep_checkpoints",
     "chunk_updates",
+    "chunks_in_flight",
     "devices",
     "tensorboard",
     "learning_rate",

@@ -420,7 +420,7 @@ def _train_checked(
     n = chunk_size(end - done, args.chunk_updates) if end > done else 1
     chunk = trainer.seeds_chunk_fn(n) if args.num_seeds > 1 else trainer.chunk_fn(n)
     cadence = Cadence(end, n, args.checkpoint_every, args.checkpoint_minutes)
-    loop = HostLoop(chunk, files, cadence, stop, log)
+    loop = HostLoop(chunk, files, cadence, stop, log, in_flight=args.chunks_in_flight or None)
     runner, updates = loop.run(runner, hp, done)
     return TrainResult(
         runner=runner,

@@ -110,6 +110,7 @@ def one_line_error(capsys, argv) -> str:
         (["--learning-rate", "0"], "--learning-rate must be in (0.0, 1.0]"),
         (["--gamma", "1.5"], "--gamma must be in [0, 1]"),
         (["--conv-impl", "cudnn"], "invalid choice: 'cudnn' (choose from 'auto', 'lax', 'matmul')"),
+        (["--chunks-in-flight", "9"], "--chunks-in-flight must be in [0, 8]"),
     ],
 )
 def test_bad_input_is_one_line_before_anything_is_built(
@@ -284,17 +285,17 @@ def test_a_vmapped_seed_matches_its_single_seed_run(tmp_path):
 
 
 def test_chunks_queued_ahead_train_the_same_run(monkeypatch, finished_run, tmp_path):
-    """With several chunks in flight (a GPU's ``IN_FLIGHT``), the run logs the same updates and
-    ends at the same state, bitwise, as the one-at-a-time run; ``--stop-after-updates`` stops
-    the queue at its update."""
+    """With several chunks in flight (a GPU's default, ``--chunks-in-flight``), the run logs the
+    same updates and ends at the same state, bitwise, as the CPU's one-at-a-time run;
+    ``--stop-after-updates`` stops the queue at its update."""
     from octovox_jax.app import loop
     from octovox_jax.app.train import _toy_env, build_config, parse_args
     from octovox_jax.rl.ppo import PPOTrainer
 
-    monkeypatch.setitem(loop.IN_FLIGHT, jax.default_backend(), 3)
     out, _ = finished_run
     ahead = tmp_path / "ahead"
-    assert train.main(toy_argv(ahead, 4, "--checkpoint-every", "2")) == 0
+    assert train.main(toy_argv(ahead, 4, "--checkpoint-every", "2", "--chunks-in-flight", "3")) == 0
+    monkeypatch.setitem(loop.IN_FLIGHT, jax.default_backend(), 2)  # as on a GPU
     trainer = PPOTrainer(_toy_env(), build_config(parse_args(toy_argv(tmp_path, 4)))[0])
     target = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
     for name in ("ckpt-0000000002", "ckpt-0000000004"):
