@@ -347,7 +347,7 @@ def ppo_config(args, num_envs: int, use_icm: bool) -> PPOConfig:
             fuse_bodies=args.fuse_bodies,
         ),
         use_icm=use_icm,
-        icm=ICMConfig(),
+        icm=ICMConfig(fuse_encodings=args.fuse_bodies),
         image_dtype=args.image_dtype,
     )
 
@@ -381,7 +381,8 @@ def main() -> None:
     ap.add_argument(
         "--fuse-bodies",
         action="store_true",
-        help="the actor's and critic's bodies as one vmapped program (train.py's --fuse-bodies)",
+        help="the actor's and critic's bodies as one vmapped program and the ICM's s and s' as one "
+        "batch (train.py's --fuse-bodies)",
     )
     ap.add_argument("--chunk", type=int, default=1, help="updates per timed call")
     ap.add_argument("--warmup", type=int, default=0, help="untimed calls after compiling")

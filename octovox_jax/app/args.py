@@ -126,7 +126,7 @@ class TrainArgs:
     fuse_bodies: bool = _arg(
         False,
         "PPO: run the actor's and the critic's bodies as one vmapped program over their stacked "
-        "parameters (the same function and parameters)",
+        "parameters, and the ICM's s and s' as one batch (the same function and parameters)",
         action="store_true",
     )
     image_dtype: str = _arg(

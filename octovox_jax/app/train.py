@@ -237,7 +237,7 @@ def build_config(
         schedule=args.schedule or "linear",
         network=network,
         use_icm=use_icm if args.icm is None else args.icm,
-        icm=ICMConfig(encoding_size=args.icm_encoding_size),
+        icm=ICMConfig(encoding_size=args.icm_encoding_size, fuse_encodings=args.fuse_bodies),
         image_dtype=args.image_dtype,
     )
     hp = PPOHParams(

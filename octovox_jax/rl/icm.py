@@ -41,6 +41,9 @@ class ICMConfig:
     model_hidden: int = 256  # ML-Agents' fixed width of the forward and inverse models
     forward_weight: float = 0.2  # CuriosityRewardProvider.beta
     loss_multiplier: float = 10.0  # CuriosityRewardProvider.loss_multiplier
+    # Encode s and s' of the loss as one batch of 2N (the same per-sample arithmetic in half as
+    # many, twice as large kernels; train.py --fuse-bodies).
+    fuse_encodings: bool = False
 
     @property
     def body(self) -> NetworkConfig:
@@ -91,14 +94,15 @@ class ICM(nn.Module):
     ) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Returns ``(predicted phi(s') [N, E], phi(s') [N, E], predicted action [N, A])``.
 
-        s and s' go through the encoder as one batch of 2N: the same per-sample arithmetic as
-        two calls, in half as many (twice as large) kernels, which is what a GPU minibatch of
-        1024 samples is short of.
+        With ``cfg.fuse_encodings`` s and s' go through the encoder as one batch of 2N.
         """
-        n = jax.tree.leaves(obs)[0].shape[0]
-        both = jax.tree.map(lambda a, b: jnp.concatenate([a, b], axis=0), obs, next_obs)
-        phi_both = self.encode(both)
-        phi, phi_next = phi_both[:n], phi_both[n:]
+        if self.cfg.fuse_encodings:
+            n = jax.tree.leaves(obs)[0].shape[0]
+            both = jax.tree.map(lambda a, b: jnp.concatenate([a, b], axis=0), obs, next_obs)
+            phi_both = self.encode(both)
+            phi, phi_next = phi_both[:n], phi_both[n:]
+        else:
+            phi, phi_next = self.encode(obs), self.encode(next_obs)
         return self.predict_next(phi, actions), phi_next, self.predict_action(phi, phi_next)
 
 

@@ -555,11 +555,16 @@ class PPOTrainer:
         return jax.lax.scan(epoch, carry, jax.random.split(key, cfg.num_epochs))
 
     def _ppo_loss(self, params, batch: Batch, beta, clip_eps, hp: PPOHParams):
-        mean, log_std, values = self.ac.policy_and_value(params, batch.obs)
+        if self.ac.cfg.fuse_bodies:
+            mean, log_std, values = self.ac.policy_and_value(params, batch.obs)
+        else:
+            (mean, log_std), values = self.ac.policy(params, batch.obs), None
         log_probs = gaussian_log_prob(batch.actions, mean, log_std)
         policy_loss, approx_kl, clip_frac = clipped_surrogate_loss(
             log_probs, batch.log_probs, batch.advantages, clip_eps, self.cfg.per_dim_ratio
         )
+        if values is None:
+            values = self.ac.value(params, batch.obs)
         value_loss = clipped_value_loss(values, batch.values, batch.returns, clip_eps)
         entropy = jnp.mean(gaussian_entropy(log_std))
         loss = policy_loss + hp.value_coef * value_loss - beta * entropy

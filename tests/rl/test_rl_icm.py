@@ -1,5 +1,7 @@
 """ICM losses and rewards against a NumPy forward pass of the same parameters."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -90,8 +92,9 @@ def test_intrinsic_rewards_match_numpy_and_are_capped():
     np.testing.assert_allclose(capped, 1.0, rtol=1e-6)
 
 
-def test_batched_encoding_matches_two_encoder_calls_with_a_grid():
-    """__call__ encodes s and s' as one batch; losses and gradients equal encoding each apart."""
+def test_fused_encodings_match_two_encoder_calls_with_a_grid():
+    """``fuse_encodings`` encodes s and s' as one batch; losses and gradients are those of
+    encoding each apart (the default)."""
     rng = np.random.default_rng(1)
     n = 5
     grid = lambda: jnp.asarray(rng.integers(0, 2, size=(n, 27, 60, 4)), jnp.float32)  # noqa: E731
@@ -99,7 +102,9 @@ def test_batched_encoding_matches_two_encoder_calls_with_a_grid():
     nxt = {"state": jnp.asarray(rng.normal(size=(n, 7)), jnp.float32), "grid": grid()}
     actions = jnp.asarray(rng.normal(size=(n, 4)), jnp.float32)
     mask = jnp.asarray([1, 0, 1, 1, 1], jnp.float32)
-    icm = ICM(ICMConfig(encoding_size=16, num_layers=1, model_hidden=8), action_size=4)
+    cfg = ICMConfig(encoding_size=16, num_layers=1, model_hidden=8)
+    icm = ICM(cfg, action_size=4)
+    fused = ICM(dataclasses.replace(cfg, fuse_encodings=True), action_size=4)
     params = icm.init(jax.random.PRNGKey(3), obs, nxt, actions)["params"]
 
     def apart(p):
@@ -112,9 +117,11 @@ def test_batched_encoding_matches_two_encoder_calls_with_a_grid():
         return 10 * (0.2 * fwd + 0.8 * inv)
 
     def batched(p):
-        return icm_loss(icm, p, obs, nxt, actions, mask)[0]
+        return icm_loss(fused, p, obs, nxt, actions, mask)[0]
 
     l0, g0 = jax.value_and_grad(apart)(params)
+    default = icm_loss(icm, params, obs, nxt, actions, mask)[0]
+    np.testing.assert_allclose(float(default), float(l0), rtol=1e-6)
     l1, g1 = jax.value_and_grad(batched)(params)
     np.testing.assert_allclose(float(l1), float(l0), rtol=1e-5)
     for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g0), strict=True):
