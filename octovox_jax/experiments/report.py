@@ -468,7 +468,14 @@ def plot_tables(results_dir: str | Path, out_dir: str | Path) -> dict[str, Path]
         ax.set_xticks(list(xs), [b[0] for b in bars], rotation=30, ha="right", fontsize=7)
         ax.set_ylabel(label)
         ax.set_title(f"Table {' and '.join(group)}")
-        ax.legend(fontsize=7)
+        # Headroom above the tallest bar, error bar or thesis mark keeps the legend off them.
+        # A narrow plot stacks the legend's two entries (more headroom), a wide one sets them
+        # side by side.
+        ncol = 2 if len(bars) >= 3 else 1
+        top = max([*highs, *(bars[x][2] for x in tx), 0.0])
+        if top > 0:
+            ax.set_ylim(top=(1.35 if ncol == 2 else 1.6) * top)
+        ax.legend(fontsize=7, loc="upper left", ncol=ncol)
         if any(b[0].endswith(" *") for b in bars):
             ax.set_xlabel("* incomplete (see the table)", fontsize=7)
         fig.tight_layout()
