@@ -293,8 +293,8 @@ def _rows() -> dict[str, Row]:
                 ("episode_length_pct", 89),
                 ("objects_scanned", 0.14),
                 ("objects_scanned_sd", 0.15),
-                ("leaves_visited", 0.01),
             ),
+            # Table 4.2's line has no leaves; Table 4.4's (0.01 leaves) is its own.
             thesis_by_table=(("4.4", _octree(100, 0.01, 0, 0)),),
             note="uniform random actions (Tables 4.2 and 4.4 give 89 % and 100 % length)",
         ),
