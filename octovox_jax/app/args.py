@@ -144,9 +144,7 @@ class TrainArgs:
     chunk_updates: int = _arg(
         1, "updates per compiled call (the next call is queued while one is logged)"
     )
-    chunks_in_flight: int = _arg(
-        0, "compiled chunks queued at once (0: the backend's default, 2 on a GPU, 1 on the CPU)"
-    )
+    chunks_in_flight: int = _arg(0, "compiled chunks queued at once (0: the default, 2)")
     checkpoint_every: int = _arg(50, "checkpoint every this many updates (and at the end)")
     checkpoint_minutes: float = _arg(10.0, "... or when this many minutes passed since the last")
     keep_checkpoints: int = _arg(5, "checkpoints kept (ML-Agents keep_checkpoints)")
@@ -419,8 +417,7 @@ def validate_args(args: TrainArgs, num_devices: int) -> None:
         need(value >= 1, f"--{name.replace('_', '-')} must be >= 1, got {value}")
     need(
         0 <= args.chunks_in_flight <= 8,
-        f"--chunks-in-flight must be in [0, 8] (0: the backend's default), got "
-        f"{args.chunks_in_flight}",
+        f"--chunks-in-flight must be in [0, 8] (0: the default), got {args.chunks_in_flight}",
     )
     if args.buffer_size is not None:
         need(args.buffer_size >= 1, f"--buffer-size must be >= 1, got {args.buffer_size}")

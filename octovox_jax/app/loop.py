@@ -47,10 +47,10 @@ from octovox_jax.rl.logger import (
 )
 
 POLL_S = 0.05  # how often the host loop looks for a finished chunk or a Ctrl-C
-# Chunks queued at once, per backend (default 2: the next chunk waits on the device, not on the
-# host's polling and logging). The CPU keeps one: there the host and the "device" share the cores,
-# and a stopped run would wait for a whole extra chunk (a minute at 2048 envs) before it exits.
-IN_FLIGHT = {"cpu": 1}
+# Update chunks queued at once: the next one waits on the device, not on the host's polling and
+# logging. Two trained 1.03-1.08x faster than one on the 2-core CPU (explorer-entropy-8, 256
+# envs, interleaved); a stopped run still exits at once (it does not wait for the queued chunk).
+IN_FLIGHT = 2
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 if TYPE_CHECKING:
@@ -382,7 +382,7 @@ class HostLoop:
         cadence: when to stop and checkpoint.
         stop: set (by ``StopFlag``) to checkpoint the last finished update and return.
         log: where the console lines go.
-        in_flight: chunks queued at once (default: ``IN_FLIGHT`` of the backend).
+        in_flight: chunks queued at once (default ``IN_FLIGHT``).
     """
 
     def __init__(
@@ -403,7 +403,7 @@ class HostLoop:
         self.rate = 0.0  # env steps per second of training so far (all seeds)
         self.interrupted = False
         self.last_ckpt, self.last_ckpt_time = 0, 0.0  # update and monotonic time of the newest
-        self.in_flight = in_flight or IN_FLIGHT.get(jax.default_backend(), 2)
+        self.in_flight = in_flight or IN_FLIGHT
 
     def run(self, runner, hp, done: int):
         """Train from update ``done`` on; returns ``(runner, updates done)``.
@@ -488,11 +488,11 @@ class HostLoop:
     def _train(self, compiled, runner, hp, done: int):
         """The chunks; returns ``(runner, updates done, write failure or None)``.
 
-        On a GPU two chunks are in flight (``IN_FLIGHT``): the next one is queued on the outputs
-        of the one before it (not computed yet) before the host waits for, reads and logs the
-        first, so the device does not sit idle while the host notices a finished chunk and
-        dispatches the next. A stop or a write failure abandons the queued chunk; the last
-        finished update is what is kept.
+        Two chunks are in flight (``IN_FLIGHT``): the next one is queued on the outputs of the
+        one before it (not computed yet) before the host waits for, reads and logs the first, so
+        the device does not sit idle while the host notices a finished chunk and dispatches the
+        next. A stop or a write failure abandons the queued chunk; the last finished update is
+        what is kept.
         """
         n, end = self.cadence.chunk, self.cadence.end
         start = done

@@ -284,18 +284,18 @@ def test_a_vmapped_seed_matches_its_single_seed_run(tmp_path):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-6)
 
 
-def test_chunks_queued_ahead_train_the_same_run(monkeypatch, finished_run, tmp_path):
-    """With several chunks in flight (a GPU's default, ``--chunks-in-flight``), the run logs the
-    same updates and ends at the same state, bitwise, as the CPU's one-at-a-time run;
-    ``--stop-after-updates`` stops the queue at its update."""
+def test_chunks_queued_ahead_train_the_same_run(tmp_path):
+    """With more chunks in flight (``--chunks-in-flight``) the run logs the same updates and ends
+    at the same state, bitwise, as one chunk at a time; ``--stop-after-updates`` stops the
+    queue at its update (at the default depth)."""
     from octovox_jax.app import loop
     from octovox_jax.app.train import _toy_env, build_config, parse_args
     from octovox_jax.rl.ppo import PPOTrainer
 
-    out, _ = finished_run
-    ahead = tmp_path / "ahead"
+    out, ahead = tmp_path / "one", tmp_path / "ahead"
+    assert train.main(toy_argv(out, 4, "--checkpoint-every", "2", "--chunks-in-flight", "1")) == 0
     assert train.main(toy_argv(ahead, 4, "--checkpoint-every", "2", "--chunks-in-flight", "3")) == 0
-    monkeypatch.setitem(loop.IN_FLIGHT, jax.default_backend(), 2)  # as on a GPU
+    assert loop.IN_FLIGHT == 2  # the stopped run below queues two
     trainer = PPOTrainer(_toy_env(), build_config(parse_args(toy_argv(tmp_path, 4)))[0])
     target = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
     for name in ("ckpt-0000000002", "ckpt-0000000004"):
