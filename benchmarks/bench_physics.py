@@ -21,6 +21,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from suite import machine
 
 from octovox_jax.physics import Drone, DroneConfig
 from octovox_jax.scenes.bank import OBSTACLE, SceneBank, SceneInfo
@@ -157,10 +158,9 @@ def main() -> None:
             "cpu_count": os.cpu_count(),
             "jax_backend": jax.default_backend(),
             "devices": [str(d) for d in jax.devices()],
-            "device_kind": jax.devices()[0].device_kind,
-            "xla_flags": os.environ.get("XLA_FLAGS"),
             "jax": jax.__version__,
         },
+        "host": machine.describe_machine(),
         "config": dataclasses.asdict(config),
         "scene": {
             "size": bank.info.size,

@@ -502,11 +502,11 @@ class HostLoop:
         t_sent = t_start
         last_chunk_s = None
 
-        def refill(last):
+        def refill(finished):
+            """Queue chunks up to ``in_flight``, each on the newest queued (else ``finished``)."""
             nonlocal queued
             while len(queue) < self.in_flight and queued < end and not self.stop.is_set():
-                last = queue[-1][0] if queue else last
-                queue.append(compiled(last, hp))
+                queue.append(compiled(queue[-1][0] if queue else finished, hp))
                 queued += n
 
         refill(runner)

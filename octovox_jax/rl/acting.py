@@ -97,7 +97,12 @@ class GaussianPolicy:
             ``(env action f32[N, A], raw action f32[N, A], per-dimension log-prob f32[N, A])``;
             the log-prob is of the unclipped raw action.
         """
-        mean, log_std = self.distribution(params, obs)
+        return self.sample_from(*self.distribution(params, obs), noise)
+
+    def sample_from(
+        self, mean: jax.Array, log_std: jax.Array, noise: jax.Array
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``sample`` of the Gaussian ``(mean, log_std)`` already computed at the observations."""
         action = mean + jnp.exp(log_std) * noise
         log_prob = gaussian_log_prob(action, mean, log_std)
         return clip_action(action, self.action_clip), action, log_prob

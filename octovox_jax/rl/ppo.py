@@ -352,9 +352,7 @@ class PPOTrainer:
                 )
                 if ac.cfg.fuse_bodies:
                     mean, log_std, value = ac.policy_and_value(params, seen)
-                    action = mean + jnp.exp(log_std) * noise
-                    log_prob = gaussian_log_prob(action, mean, log_std)
-                    env_action = policy.env_action(mean, log_std, noise)
+                    env_action, action, log_prob = policy.sample_from(mean, log_std, noise)
                     return env_action, (stored, action, log_prob, value)
                 env_action, action, log_prob = policy.sample(params["actor"], seen, noise)
                 return env_action, (stored, action, log_prob, ac.value(params, seen))
@@ -557,7 +555,7 @@ class PPOTrainer:
     def _ppo_loss(self, params, batch: Batch, beta, clip_eps, hp: PPOHParams):
         if self.ac.cfg.fuse_bodies:
             mean, log_std, values = self.ac.policy_and_value(params, batch.obs)
-        else:
+        else:  # the value after the surrogate, in the order that trained the committed runs
             (mean, log_std), values = self.ac.policy(params, batch.obs), None
         log_probs = gaussian_log_prob(batch.actions, mean, log_std)
         policy_loss, approx_kl, clip_frac = clipped_surrogate_loss(
