@@ -48,6 +48,7 @@ import jax
 import numpy as np
 from suite import machine, profile, timing, workloads
 
+from octovox_jax.app.args import PRESETS
 from octovox_jax.rl.icm import ICMConfig
 from octovox_jax.rl.networks import CONV_IMPLS, NetworkConfig, resolve_conv_impl
 from octovox_jax.rl.optim import adam_init
@@ -115,6 +116,16 @@ def memory_analysis(compiled) -> dict:
     return out
 
 
+# train.py's field names -> this script's flags (the values of ``--preset``).
+PRESET_FLAGS = {
+    "num_envs": "num_envs",
+    "rollout_length": "rollout",
+    "minibatch_size": "minibatch",
+    "conv_impl": "conv_impl",
+    "fuse_bodies": "fuse_bodies",
+}
+
+
 def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
     trainer = PPOTrainer(env, cfg)
     hp = PPOHParams().as_arrays()
@@ -135,6 +146,7 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
         "image_dtype": cfg.image_dtype,
         "observation_size": {k: list(v) for k, v in env.observation_size.items()},
         "updates_per_chunk": args.chunk,
+        "preset": getattr(args, "preset", "thesis"),
     }
     out["num_seeds"] = args.num_seeds
     t0 = time.perf_counter()
@@ -414,6 +426,19 @@ def main() -> None:
         "(bench_concurrent.py)",
     )
     ap.add_argument("--barrier-count", type=int, default=1)
+    ap.add_argument(
+        "--preset",
+        default="thesis",
+        choices=tuple(PRESETS),
+        help="train.py's --preset: its values become the defaults of the flags above",
+    )
+    preset = ap.parse_known_args()[0].preset
+    ap.set_defaults(
+        **{
+            PRESET_FLAGS[name]: [value] if name == "num_envs" else value
+            for name, value in PRESETS[preset].items()
+        }
+    )
     args = ap.parse_args()
     if args.barrier_count < 1:
         ap.error(f"--barrier-count must be >= 1, got {args.barrier_count}")

@@ -21,6 +21,21 @@ MAX_NUM_ENVS = 1_000_000  # more is a typo, not a run (32768 envs already fill a
 MAX_NUM_SEEDS = 1024
 REWARD_PROFILES = ("thesis", "unity")  # env.config.REWARD_PROFILES (checked by the env as well)
 EXIT_USAGE = 2
+# Named settings of ``train.py --preset``: each fills in the flags not given on the command line.
+# "thesis" is ML-Agents' settings of the thesis (the defaults of the fields below). "throughput"
+# is the fastest setup measured on one H100 (benchmarks/README.md: 1.87x the thesis' settings for
+# explorer-entropy-8); its minibatch of 4096 takes a quarter of the thesis' gradient steps per env
+# step, so it is another training, not the thesis' one.
+PRESETS: dict[str, dict[str, object]] = {
+    "thesis": {},
+    "throughput": {
+        "num_envs": 8192,
+        "rollout_length": 16,
+        "minibatch_size": 4096,
+        "conv_impl": "matmul",
+        "fuse_bodies": True,
+    },
+}
 # What to train first when there is no run to evaluate: the CPU try-out (four updates, minutes).
 TRY_OUT = "python train.py --total-steps 524288 --out runs/try-out"
 
@@ -80,6 +95,13 @@ class TrainArgs:
         "num_layouts=64 or max_steps=500",
         action="append",
     )
+    preset: str = _arg(
+        "thesis",
+        "named settings for the flags not given: thesis (ML-Agents' settings of the thesis) or "
+        "throughput (--num-envs 8192 --rollout-length 16 --minibatch-size 4096 --conv-impl "
+        "matmul --fuse-bodies: 1.87x on one H100, a quarter of the gradient steps per env step)",
+        choices=lambda: tuple(PRESETS),
+    )
     num_envs: int = _arg(2048, f"envs stepped in lockstep, over all devices (<= {MAX_NUM_ENVS:,})")
     total_steps: int = _arg(
         30_000_000, "training budget in env steps summed over envs (ML-Agents max_steps)"
@@ -127,7 +149,6 @@ class TrainArgs:
         False,
         "PPO: run the actor's and the critic's bodies as one vmapped program over their stacked "
         "parameters, and the ICM's s and s' as one batch (the same function and parameters)",
-        action="store_true",
     )
     image_dtype: str = _arg(
         "uint8", "rollout-buffer dtype of the grid observation (rl.storage)", choices=_image_dtypes
@@ -288,7 +309,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
-    return TrainArgs(**vars(build_parser().parse_args(argv)))
+    """``train.py``'s arguments; ``--preset`` fills in the flags the command line does not give."""
+    parsed = vars(build_parser().parse_args(argv))
+    given = given_args(argv)
+    for name, value in PRESETS[parsed["preset"]].items():
+        if name not in given:
+            parsed[name] = value
+    return TrainArgs(**parsed)
 
 
 def given_args(argv: Sequence[str] | None = None) -> dict:

@@ -203,6 +203,10 @@ def build_config(
     if algorithm == "sac":
         if args.icm:
             raise UsageError("--icm: the SAC trainer has no curiosity signal (PPO has)")
+        if args.preset != "thesis":
+            raise UsageError(
+                f"--preset {args.preset}: PPO's settings (SAC agents train with --preset thesis)"
+            )
         if args.fuse_bodies:
             raise UsageError("--fuse-bodies: PPO's actor and critic only (SAC's networks differ)")
         cfg = SACConfig(

@@ -377,13 +377,17 @@ def add_ablation(
     note: str,
     train_args: tuple[str, ...] = (),
     env_overrides: tuple[tuple[str, Any], ...] = (),
+    seeds: int = 1,
+    num_envs: int | None = None,
 ) -> Row:
-    """Register a one-seed row that changes one mechanism of ``base`` (returns it)."""
+    """Register a row (one seed unless ``seeds``) that changes one mechanism of ``base``, or its
+    env count, and returns it."""
     b = ROWS[base]
     row = dataclasses.replace(
         b,
         name=name,
-        seeds=1,
+        seeds=seeds,
+        num_envs=b.num_envs if num_envs is None else num_envs,
         eval_steps=(1000,),
         train_args=b.train_args + train_args,
         env_overrides=b.env_overrides + env_overrides,
@@ -430,6 +434,18 @@ add_ablation(
     train_args=("--buffer-size", "10240"),
 )
 
+# Not a mechanism but a training setup: train.py's "throughput" preset (8192 envs x T = 16,
+# minibatch 4096, a quarter of the thesis' gradient steps per env step; 1.87x the thesis'
+# settings on one H100, benchmarks/README.md). Three seeds, to set its learning at equal env
+# steps beside the thesis' settings before anyone trains with it.
+add_ablation(
+    "explorer-entropy-8",
+    "ee8-throughput",
+    "train.py --preset throughput (8192 envs x 16 steps, minibatch 4096), 3 seeds",
+    train_args=("--preset", "throughput"),
+    seeds=3,
+    num_envs=8192,
+)
 
 # The small island's voxel agent with all three mechanisms as they were before they followed the
 # Unity code: the largest gap to the thesis (Table 4.9: 9.42 objects an episode) is there.

@@ -453,3 +453,18 @@ def test_update_split_phases_compose_to_one_fused_update():
         )
     ]
     assert any(moved)
+
+
+def test_bench_train_maps_every_preset_setting_to_its_own_flag():
+    """``bench_train.py --preset`` times what ``train.py --preset`` trains: each setting of each
+    preset has a flag there (a preset that gains a setting must gain it in the bench too)."""
+    import dataclasses
+
+    import bench_train
+
+    from octovox_jax.app.args import PRESETS, TrainArgs
+
+    fields = {f.name for f in dataclasses.fields(TrainArgs)}
+    for name, settings in PRESETS.items():
+        assert set(settings) <= set(bench_train.PRESET_FLAGS), name
+        assert set(settings) <= fields, name

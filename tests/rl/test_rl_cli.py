@@ -22,6 +22,19 @@ def test_defaults_are_the_thesis_settings():
     assert not train.build_config(parse_args(["--no-icm"]), use_icm=True)[0].use_icm
 
 
+def test_the_throughput_preset_fills_in_only_the_flags_not_given():
+    cfg, _ = train.build_config(parse_args(["--preset", "throughput"]))
+    assert (cfg.num_envs, cfg.rollout_length, cfg.minibatch_size) == (8192, 16, 4096)
+    assert cfg.num_epochs == 3 and cfg.samples_per_update == 131072
+    assert (cfg.network.conv_impl, cfg.network.fuse_bodies) == ("matmul", True)
+    # An explicit flag wins over the preset's value, the rest comes from the preset.
+    args = parse_args(["--preset", "throughput", "--num-envs", "4096", "--no-fuse-bodies"])
+    assert (args.num_envs, args.rollout_length, args.minibatch_size) == (4096, 16, 4096)
+    assert not args.fuse_bodies
+    # "thesis" is the default settings exactly.
+    assert parse_args(["--preset", "thesis"]) == parse_args([])
+
+
 def test_buffer_size_sets_the_rollout_length():
     args = parse_args(["--num-envs", "160", "--buffer-size", "10240"])
     cfg, _ = train.build_config(args)

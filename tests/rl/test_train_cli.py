@@ -105,6 +105,8 @@ def one_line_error(capsys, argv) -> str:
         (["--agent", "voxel++100-sac", "--devices", "2"], "SAC trains on one device"),
         (["--agent", "voxel++100-sac", "--icm"], "the SAC trainer has no curiosity signal"),
         (["--agent", "voxel++100-sac", "--fuse-bodies"], "--fuse-bodies: PPO's actor and critic"),
+        (["--agent", "voxel++100-sac", "--preset", "throughput"], "--preset throughput: PPO's"),
+        (["--preset", "fast"], "invalid choice: 'fast' (choose from 'thesis', 'throughput')"),
         (["--env-override", "bogus=1", "--agent", "voxel"], "unknown env override(s) ['bogus']"),
         (["--reward-profile", "nope"], "invalid choice: 'nope' (choose from 'thesis', 'unity')"),
         (["--learning-rate", "0"], "--learning-rate must be in (0.0, 1.0]"),
