@@ -312,10 +312,38 @@ def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
     """``train.py``'s arguments; ``--preset`` fills in the flags the command line does not give."""
     parsed = vars(build_parser().parse_args(argv))
     given = given_args(argv)
-    for name, value in PRESETS[parsed["preset"]].items():
-        if name not in given:
-            parsed[name] = value
-    return TrainArgs(**parsed)
+    return preset_args(parsed.pop("preset"), **{k: v for k, v in parsed.items() if k in given})
+
+
+def preset_args(preset: str = "thesis", **fields) -> TrainArgs:
+    """``TrainArgs`` of a named preset, ``fields`` overriding its settings (the Python form of
+    ``train.py --preset NAME --flag value ...``).
+
+    Raises:
+        UsageError: an unknown preset (naming the valid ones).
+    """
+    if preset not in PRESETS:
+        raise UsageError(f"preset {preset!r}: expected one of {', '.join(PRESETS)}")
+    return TrainArgs(**{**PRESETS[preset], **fields, "preset": preset})
+
+
+def check_preset(args: TrainArgs) -> None:
+    """Refuse ``TrainArgs(preset=NAME)`` built without the preset's settings (built directly
+    instead of by ``preset_args`` or ``parse_args``): none of them applied would train the
+    defaults under the preset's name.
+
+    Raises:
+        UsageError: an unknown preset, or one whose settings are all at their field defaults.
+    """
+    if args.preset not in PRESETS:
+        raise UsageError(f"--preset {args.preset!r}: expected one of {', '.join(PRESETS)}")
+    settings = PRESETS[args.preset]
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainArgs)}
+    if settings and all(getattr(args, k) == defaults[k] != v for k, v in settings.items()):
+        raise UsageError(
+            f"--preset {args.preset}: none of its settings is applied (all overridden, or the "
+            f"arguments were built without them: use preset_args({args.preset!r}, ...))"
+        )
 
 
 def given_args(argv: Sequence[str] | None = None) -> dict:
@@ -414,6 +442,8 @@ def validate_args(args: TrainArgs, num_devices: int) -> None:
     def need(ok: bool, message: str) -> None:
         if not ok:
             raise UsageError(message)
+
+    check_preset(args)
 
     need(
         1 <= args.num_envs <= MAX_NUM_ENVS,

@@ -4,6 +4,7 @@ import math
 
 import pytest
 
+from octovox_jax.app import args as args_mod
 from octovox_jax.app import loop, train
 from octovox_jax.app.args import TOY_AGENT, build_parser, env_overrides, parse_args
 from octovox_jax.rl.logger import per_update_rows, progress_line
@@ -33,6 +34,13 @@ def test_the_throughput_preset_fills_in_only_the_flags_not_given():
     assert not args.fuse_bodies
     # "thesis" is the default settings exactly.
     assert parse_args(["--preset", "thesis"]) == parse_args([])
+    # From Python: the same arguments, and a preset named without its settings is refused.
+    assert args_mod.preset_args("throughput", num_envs=4096, fuse_bodies=False) == args
+    with pytest.raises(args_mod.UsageError, match="none of its settings is applied"):
+        args_mod.validate_args(args_mod.TrainArgs(preset="throughput"), num_devices=1)
+    with pytest.raises(args_mod.UsageError, match="expected one of thesis, throughput"):
+        args_mod.preset_args("fast")
+    args_mod.validate_args(args_mod.preset_args("throughput"), num_devices=1)
 
 
 def test_buffer_size_sets_the_rollout_length():
