@@ -146,7 +146,7 @@ def bench(name: str, env, cfg: PPOConfig, args, extra: dict) -> dict:
         "image_dtype": cfg.image_dtype,
         "observation_size": {k: list(v) for k, v in env.observation_size.items()},
         "updates_per_chunk": args.chunk,
-        "preset": getattr(args, "preset", "thesis"),
+        "preset": args.preset,
     }
     out["num_seeds"] = args.num_seeds
     t0 = time.perf_counter()

@@ -36,6 +36,16 @@ PRESETS: dict[str, dict[str, object]] = {
         "fuse_bodies": True,
     },
 }
+
+
+def preset_flags(name: str) -> str:
+    """The ``train.py`` flags that ``--preset NAME`` stands for, e.g. ``--num-envs 8192 ...``."""
+    return " ".join(
+        f"--{k.replace('_', '-')}" + ("" if v is True else f" {v}")
+        for k, v in PRESETS[name].items()
+    )
+
+
 # What to train first when there is no run to evaluate: the CPU try-out (four updates, minutes).
 TRY_OUT = "python train.py --total-steps 524288 --out runs/try-out"
 
@@ -98,8 +108,8 @@ class TrainArgs:
     preset: str = _arg(
         "thesis",
         "named settings for the flags not given: thesis (ML-Agents' settings of the thesis) or "
-        "throughput (--num-envs 8192 --rollout-length 16 --minibatch-size 4096 --conv-impl "
-        "matmul --fuse-bodies: 1.87x on one H100, a quarter of the gradient steps per env step)",
+        f"throughput ({preset_flags('throughput')}: 1.87x on one H100, a quarter of the "
+        "gradient steps per env step)",
         choices=lambda: tuple(PRESETS),
     )
     num_envs: int = _arg(2048, f"envs stepped in lockstep, over all devices (<= {MAX_NUM_ENVS:,})")
