@@ -424,8 +424,9 @@ add_ablation(
 add_ablation(
     "explorer-entropy-8",
     "ee8-unity-profile",
-    "the Unity code's reward constants, paid per physics step as Unity did",
+    "the Unity code's reward constants, paid per physics step as Unity did, 3 seeds",
     train_args=("--reward-profile", "unity"),
+    seeds=3,
 )
 add_ablation(
     "explorer-entropy-8",

@@ -341,7 +341,7 @@ def test_estimate_leaves_out_resumed_trainings(tmp_path):
 
     res = REPO / "experiments" / "results"
     shutil.copy(res / "explorer-entropy-8.seeds-0-1.json", tmp_path)
-    row = rows.ROWS["ee8-unity-profile"]
+    row = rows.ROWS["ee8-unity-profile"].seed_slice(0, 1)
     alone = runner.estimate_seconds(row, tmp_path)
     resumed = json.loads((res / "ee8-ablate-sensor.json").read_text())
     assert resumed["train"][0]["resumed_from_update"] == 219
