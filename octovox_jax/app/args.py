@@ -20,6 +20,7 @@ TOY_AGENT = "toy-pointmass"
 MAX_NUM_ENVS = 1_000_000  # more is a typo, not a run (32768 envs already fill an 80 GB GPU)
 MAX_NUM_SEEDS = 1024
 REWARD_PROFILES = ("thesis", "unity")  # env.config.REWARD_PROFILES (checked by the env as well)
+DEFAULT_REWARD_PROFILE = "unity"  # env.config.DEFAULT_REWARD_PROFILE
 EXIT_USAGE = 2
 # Named settings of ``train.py --preset``: each fills in the flags not given on the command line.
 # "thesis" is ML-Agents' settings of the thesis (the defaults of the fields below). "throughput"
@@ -96,7 +97,8 @@ class TrainArgs:
     scene: str = _arg("island-large", "scene name")
     reward_profile: str | None = _arg(
         None,
-        "reward constants: the thesis text's (default) or the Unity code's",
+        "reward constants: the Unity code's, paid per physics step as Unity did (default), or "
+        "the thesis text's, paid per decision",
         choices=REWARD_PROFILES,
     )
     env_override: list[str] | None = _arg(
@@ -401,7 +403,7 @@ def env_overrides(args: TrainArgs) -> dict:
             f"--env-override reward_profile={out['reward_profile']} contradicts "
             f"--reward-profile {given}; give one of them"
         )
-    out.setdefault("reward_profile", given or REWARD_PROFILES[0])
+    out.setdefault("reward_profile", given or DEFAULT_REWARD_PROFILE)
     return out
 
 

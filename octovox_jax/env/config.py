@@ -16,6 +16,10 @@ from flax import struct
 from octovox_jax.physics.config import DroneParams
 
 REWARD_PROFILES = ("thesis", "unity")
+# The Unity code's constants and per-physics-step accounting are what trained the thesis' agents;
+# three seeds of explorer-entropy-8 with them scan 3.85 objects an episode against 1.79 with the
+# thesis text's (docs/rewards.md, "Which profile is the default").
+DEFAULT_REWARD_PROFILE = "unity"
 # Physics steps per decision in the thesis' Unity build (DecisionRequester DecisionPeriod 5,
 # TakeActionsBetweenDecisions 1): the unity profile pays its per-step terms this many times.
 UNITY_DECISION_PERIOD = 5.0
@@ -71,11 +75,12 @@ class RewardParams:
     linger_repeat: jnp.ndarray  # f32[] R_LIN
 
 
-def reward_params(profile: str = "thesis") -> RewardParams:
+def reward_params(profile: str = DEFAULT_REWARD_PROFILE) -> RewardParams:
     """The constants of a reward profile.
 
     Args:
-        profile: "thesis" (the thesis text, default) or "unity" (the Unity code's constants).
+        profile: "unity" (the Unity code's constants and accounting, default) or "thesis" (the
+            thesis text's constants, paid once per decision).
 
     Raises:
         ValueError: for an unknown profile.

@@ -34,6 +34,7 @@ from octovox_jax.api import TRUNCATION, Outcome
 from octovox_jax.env import observations as obs_lib
 from octovox_jax.env.agents import AgentConfig, parse_agent
 from octovox_jax.env.config import (
+    DEFAULT_REWARD_PROFILE,
     F1_THESIS_OBJECTS,
     F1_THESIS_VOLUME,
     REWARD_TERMS,
@@ -77,7 +78,8 @@ class EnvConfig:
         scene: scene name.
         num_layouts: layouts in the scene bank (None: the descriptor's default, 256).
         bank_seed: seed of the scene bank's layouts.
-        reward_profile: "thesis" (default) or "unity".
+        reward_profile: "unity" (the Unity code's constants, default) or "thesis" (the thesis
+            text's); ``env.config.DEFAULT_REWARD_PROFILE``.
         episode: episode structure.
         drone: drone dynamics.
         ray: ray-caster budgets of the octree's 26 rays (the fan and the scanner have their own in
@@ -108,7 +110,7 @@ class EnvConfig:
     scene: str = "island-large"
     num_layouts: int | None = None
     bank_seed: int = 0
-    reward_profile: str = "thesis"
+    reward_profile: str = DEFAULT_REWARD_PROFILE
     episode: EpisodeConfig = EpisodeConfig()
     drone: DroneConfig = DroneConfig()
     ray: RayConfig = RayConfig(pair_budget=24)

@@ -25,6 +25,15 @@ from octovox_jax.experiments import runner
 DEFAULT_REPORT = runner.REPO / "experiments" / "REPORT.md"
 
 
+def _stale(row: rows_lib.Row, results_dir: Path) -> str:
+    """``"; trained with another setup (...): run --force retrains it"`` for a result that no
+    longer matches its row's definition, else ``""``."""
+    diff = runner.setup_differs(row, results_dir)
+    if not diff:
+        return ""
+    return f"; trained with another setup ({'; '.join(diff)}): run --force retrains it"
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m octovox_jax.experiments",
@@ -231,7 +240,9 @@ def main(argv: list[str] | None = None) -> int:
                 else []
             )
             when = (
-                "done" + (f"; not evaluated yet: {', '.join(lacks)} (evaluate)" if lacks else "")
+                "done"
+                + (f"; not evaluated yet: {', '.join(lacks)} (evaluate)" if lacks else "")
+                + (_stale(r, args.results) if done else "")
                 if done
                 else (
                     "missing, needs ~?"
@@ -322,11 +333,11 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     for full, row in plan:
         if runner.is_done(full, args.results) and not args.force:
-            print(f"{full.name}: done (result file exists)")
+            print(f"{full.name}: done (result file exists){_stale(full, args.results)}")
             continue
         if row is not full:
             if runner.is_done(row, args.results) and not args.force:
-                print(f"{row.result_name}: done (result file exists)")
+                print(f"{row.result_name}: done (result file exists){_stale(row, args.results)}")
                 runner.merge_slices(full, args.results, log=_log)
                 continue
         if deadline is not None:

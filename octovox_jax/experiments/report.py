@@ -297,6 +297,35 @@ def table_groups() -> list[tuple[str, ...]]:
     return groups
 
 
+def _profile(record: dict) -> str:
+    """The reward profile a result trained (or, for a baseline, was scored) with."""
+    args = record.get("train_args") or []
+    if "--reward-profile" in args:
+        return args[args.index("--reward-profile") + 1]
+    return (record.get("env_overrides") or {}).get("reward_profile", "not recorded")
+
+
+def profiles_line(results: dict[str, dict]) -> str:
+    """One sentence: which reward profile the results trained with (rows named where a profile
+    has three or fewer); ``docs/rewards.md`` says why train.py's default is ``unity``."""
+    by: dict[str, list[str]] = {}
+    for name in sorted(results):
+        by.setdefault(_profile(results[name]), []).append(name)
+    if not by:
+        return "No row has a result yet."
+    parts = [
+        f"`{p}` ({len(names)} row{'s' if len(names) != 1 else ''}"
+        + (": " + ", ".join(f"`{n}`" for n in names) if len(names) <= 3 else "")
+        + ")"
+        for p, names in sorted(by.items(), key=lambda kv: -len(kv[1]))
+    ]
+    return (
+        "Reward profile of the results (`train.py --reward-profile`, `docs/rewards.md`): "
+        + ", ".join(parts)
+        + "."
+    )
+
+
 def render(results_dir: str | Path, plots: bool = True) -> str:
     """The whole REPORT.md text (with links to the plots ``plot_tables`` writes for it)."""
     results = load_results(results_dir)
@@ -312,6 +341,8 @@ def render(results_dir: str | Path, plots: bool = True) -> str:
         "simulated time, each seed's mean over the episodes that reached the goal or level "
         "(Goals Reached: the mean count of the three). Rows without a result file have not been "
         "run yet.",
+        "",
+        profiles_line(results),
         "",
         "## The thesis' claims",
         "",

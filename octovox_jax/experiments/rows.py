@@ -15,6 +15,11 @@ import dataclasses
 from typing import Any
 
 THESIS_BUDGET = 30_000_000
+# The reward profile every row of the matrix trains (and the baseline is scored) with. train.py's
+# default became the Unity code's profile once three seeds of explorer-entropy-8 had measured it
+# (row ee8-unity-profile, docs/rewards.md); the matrix's results so far were trained with the
+# thesis text's profile, so its rows name that one until they are retrained together.
+MATRIX_REWARD_PROFILE = "thesis"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -365,7 +370,30 @@ def _rows() -> dict[str, Row]:
             thesis=_mixed(100, 0.01, None, 123.23),
         ),
     ]
-    return {r.name: r for r in rows}
+    return {r.name: _with_profile(r, MATRIX_REWARD_PROFILE) for r in rows}
+
+
+def _with_profile(row: Row, profile: str) -> Row:
+    """``row`` trained with the reward profile ``profile`` (``train.py --reward-profile``), or for a
+    baseline scored with it (an env override)."""
+    if row.baseline is not None:
+        return dataclasses.replace(
+            row, env_overrides=row.env_overrides + (("reward_profile", profile),)
+        )
+    return dataclasses.replace(row, train_args=("--reward-profile", profile) + row.train_args)
+
+
+def _without_flag(args: tuple[str, ...], flag: str) -> tuple[str, ...]:
+    """``args`` without ``flag`` and its value."""
+    out, skip = [], False
+    for a in args:
+        if skip:
+            skip = False
+        elif a == flag:
+            skip = True
+        else:
+            out.append(a)
+    return tuple(out)
 
 
 ROWS: dict[str, Row] = _rows()
@@ -383,13 +411,16 @@ def add_ablation(
     """Register a row (one seed unless ``seeds``) that changes one mechanism of ``base``, or its
     env count, and returns it."""
     b = ROWS[base]
+    base_args = b.train_args
+    if "--reward-profile" in train_args:  # the ablation's profile replaces the base's
+        base_args = _without_flag(base_args, "--reward-profile")
     row = dataclasses.replace(
         b,
         name=name,
         seeds=seeds,
         num_envs=b.num_envs if num_envs is None else num_envs,
         eval_steps=(1000,),
-        train_args=b.train_args + train_args,
+        train_args=base_args + train_args,
         env_overrides=b.env_overrides + env_overrides,
         ablation_of=base,
         note=note,

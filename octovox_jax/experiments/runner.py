@@ -11,7 +11,9 @@ For a row (``rows.Row``) the runner
    per-episode numbers of the main metrics, and the mean with its 95 % interval over seeds of
    every metric, beside the thesis' published numbers.
 
-A row with a result file is done and never trained again unless ``force``. ``max_minutes`` stops
+A row with a result file is done and never trained again unless ``force``; where the row's setup
+changed since (``setup_differs``: e.g. its reward profile), ``run`` and ``status`` say how, and
+the file stays until ``force``. ``max_minutes`` stops
 the runner cleanly: a row is not started when the time left is shorter than its estimate (from
 the steps/s measured on this device by earlier rows), and a training still running at the deadline
 gets SIGINT, which checkpoints its last update (the next ``run`` resumes it).
@@ -60,6 +62,26 @@ CURVE_POINTS = 60
 
 def result_path(row: Row, results_dir: Path) -> Path:
     return Path(results_dir) / f"{row.result_name}.json"
+
+
+def setup_differs(row: Row, results_dir: Path) -> list[str]:
+    """How ``row``'s result file differs from the row's training setup (``_SLICE_SAME``: agent,
+    scene, budget, env count, train.py arguments, env overrides), as ``"key: file -> row"``
+    lines; empty when they agree or there is no readable result. A row whose definition changed
+    after it ran (e.g. another reward profile) keeps its old result until ``run --force``."""
+    try:
+        r = json.loads(result_path(row, results_dir).read_text())
+    except (OSError, json.JSONDecodeError):
+        return []
+    want = {
+        "agent": row.agent,
+        "scene": row.scene,
+        "total_steps": row.total_steps,
+        "num_envs": row.num_envs,
+        "train_args": list(row.train_args),
+        "env_overrides": dict(row.env_overrides),
+    }
+    return [f"{k}: {r.get(k)!r} -> {want[k]!r}" for k in _SLICE_SAME if r.get(k) != want[k]]
 
 
 def is_done(row: Row, results_dir: Path) -> bool:

@@ -14,6 +14,7 @@ gymnasium = pytest.importorskip("gymnasium")
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 import octovox_jax as ov  # noqa: E402
+from octovox_jax.env.config import DEFAULT_REWARD_PROFILE, reward_params  # noqa: E402
 
 MAX_STEPS = 6
 
@@ -111,7 +112,10 @@ def test_step_limit_truncates_and_a_collision_terminates(gym_env):
     )
     _, reward, terminated, truncated, info = gym_env.step(np.array([1, 0, 0, 0], np.float32))
     assert terminated and not truncated
-    assert info["collisions"] == 1.0 and info["reward/collision"] == -1.0
+    # The default (Unity) profile's collision reward, paid once.
+    assert info["collisions"] == 1.0
+    collision = float(reward_params(DEFAULT_REWARD_PROFILE).collision)
+    assert info["reward/collision"] == collision == -5.0
     assert isinstance(reward, float)
 
 

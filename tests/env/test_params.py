@@ -85,7 +85,7 @@ def _rollout_fn(env: OctovoxEnv, pos: np.ndarray, yaw: float, traces: list):
 
 
 def test_a_sweep_over_reward_and_scanner_constants_is_one_vmap_that_compiles_once():
-    base = _env()
+    base = _env(reward_profile="thesis")
     # Built with other constants: the unity reward profile and a worse scanner.
     other = _env(base.bank, reward_profile="unity", scanner=ScannerConfig(success_prob=0.25))
     assert float(other.default_params.scanner_success_prob) == 0.25

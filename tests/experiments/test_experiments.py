@@ -424,3 +424,75 @@ def test_a_row_printed_twice_carries_each_tables_numbers():
         "leaves_visited_pct": 0,
         "visited_volume": 0,
     }
+
+
+def test_committed_results_name_the_profile_their_trainings_used():
+    """Each committed result's training setup is its row's (so its recorded train.py commands
+    repeat it under today's defaults), and the reward profile it names is the one in the saved
+    config of the training itself (experiments/runs/<name>/config.json, written by train.py)."""
+    from octovox_jax.app.args import DEFAULT_REWARD_PROFILE
+
+    res = REPO / "experiments" / "results"
+    checked = 0
+    for p in sorted(res.glob("*.json")):
+        r = json.loads(p.read_text())
+        row = rows.ROWS[r["row"]]
+        assert r["train_args"] == list(row.train_args), p.name
+        assert r["env_overrides"] == dict(row.env_overrides), p.name
+        for c in r["commands"]:
+            if c.startswith("python train.py"):
+                assert "--reward-profile" in c.split(), (p.name, c)
+        cfg = REPO / "experiments" / "runs" / p.stem / "config.json"
+        if cfg.is_file():
+            args = r["train_args"]
+            named = (
+                args[args.index("--reward-profile") + 1]
+                if "--reward-profile" in args
+                else DEFAULT_REWARD_PROFILE
+            )
+            assert json.loads(cfg.read_text())["env_config"]["reward_profile"] == named, p.name
+            checked += 1
+    assert checked >= 20  # every seed slice trained on the GPU so far has its run folder
+
+
+def test_report_names_each_results_reward_profile():
+    """The report says which reward profile its results trained with: from a training's
+    ``--reward-profile`` or a baseline's env override; rows are named where a profile has few."""
+    results = {
+        "a": {"train_args": ["--reward-profile", "thesis", "--buffer-size", "10240"]},
+        "b": {"train_args": ["--reward-profile", "thesis"]},
+        "random": {"train_args": [], "env_overrides": {"reward_profile": "thesis"}},
+        "c": {"train_args": ["--preset", "throughput", "--reward-profile", "unity"]},
+        "d": {"train_args": []},
+        "e": {"train_args": ["--reward-profile", "thesis"]},
+    }
+    line = report.profiles_line(results)
+    assert line.endswith(": `thesis` (4 rows), `unity` (1 row: `c`), `not recorded` (1 row: `d`).")
+
+
+def test_a_result_from_another_setup_is_named_and_kept(tmp_path, monkeypatch, capsys):
+    """When a row's definition changes after it ran (here its reward profile), run and status
+    say how its result differs and keep the file (only --force retrains it)."""
+    import shutil
+
+    res = REPO / "experiments" / "results"
+    shutil.copy(res / "octree-4.json", tmp_path)
+    row = rows.ROWS["octree-4"]
+    assert runner.setup_differs(row, tmp_path) == []
+    changed = dataclasses.replace(
+        row, train_args=("--reward-profile", "unity"), env_overrides=(("respawn", False),)
+    )
+    assert runner.setup_differs(changed, tmp_path) == [
+        "train_args: ['--reward-profile', 'thesis'] -> ['--reward-profile', 'unity']",
+        "env_overrides: {} -> {'respawn': False}",
+    ]
+    before = (tmp_path / "octree-4.json").read_bytes()
+    monkeypatch.setitem(rows.ROWS, "octree-4", changed)
+    assert main(["run", "octree-4", "--results", str(tmp_path), "--runs", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "octree-4: done (result file exists); trained with another setup (train_args:" in out
+    assert "run --force retrains it" in out
+    assert main(["status", "--results", str(tmp_path), "--runs", str(tmp_path)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("octree-4 "))
+    assert "trained with another setup" in line and "respawn" in line
+    assert (tmp_path / "octree-4.json").read_bytes() == before

@@ -35,7 +35,9 @@ AGENT = "voxel++100"
 SCENE = "island-small"
 # Respawn off: this tests PPO, and 200-decision episodes rarely complete an object; the 12 reserve
 # slots island-small has for respawn would double the per-object ray and projection work.
-ENV_OVERRIDES = dict(num_layouts=8, max_steps=200, respawn=False)
+# The thesis text's reward profile: the margins below and the numbers above were measured with it
+# (with the Unity profile the linger penalty dominates these short, random-looking runs).
+ENV_OVERRIDES = dict(num_layouts=8, max_steps=200, respawn=False, reward_profile="thesis")
 NUM_ENVS = 32
 ROLLOUT = 32
 NUM_UPDATES = 32

@@ -66,8 +66,15 @@ def test_env_overrides_parse_json_values():
     with pytest.raises(ValueError, match="KEY=VALUE"):
         env_overrides(parse_args(["--env-override", "oops"]))
     # --reward-profile is passed to the env; it must not contradict an override.
-    assert env_overrides(parse_args([]))["reward_profile"] == "thesis"
-    assert env_overrides(parse_args(["--reward-profile", "unity"])) == {"reward_profile": "unity"}
+    # The command line's default is the env's (args.py imports no jax, so it keeps a copy).
+    from octovox_jax.env.config import DEFAULT_REWARD_PROFILE, REWARD_PROFILES
+
+    assert (args_mod.DEFAULT_REWARD_PROFILE, args_mod.REWARD_PROFILES) == (
+        DEFAULT_REWARD_PROFILE,
+        REWARD_PROFILES,
+    )
+    assert env_overrides(parse_args([]))["reward_profile"] == "unity"
+    assert env_overrides(parse_args(["--reward-profile", "thesis"])) == {"reward_profile": "thesis"}
     with pytest.raises(ValueError, match="contradicts"):
         env_overrides(
             parse_args(["--reward-profile", "thesis", "--env-override", "reward_profile=unity"])
