@@ -9,12 +9,16 @@ the same evaluation episodes (same keys, layouts and spawns) and are scored on v
 finished episode.
 
 Seeds 0, 1 and 2 train side by side (six members of one vmapped program: rewarded and zero-reward
-per seed) for 32 updates of 32 envs x 32 steps. Measured on the 2-core CPU (voxels per finished
-episode): rewarded 330, 384, 289 (mean 334); zero-reward 107, 33, 288 (mean 143); random agent on
-the same envs 178, 152, 207 (mean 179). With the rewards zeroed, PPO's normalized advantages are
-noise and a control policy drifts at random, so a single zero-reward seed can scan as much as a
-rewarded one by chance (seed 2): the claims are about the three seeds together. About 3 minutes
-of CPU time on 2 cores (compiling about 1 minute of it).
+per seed) for 32 updates of 32 envs x 32 steps, with the thesis text's reward profile. Measured
+on the 2-core EPYC on 2026-12-25 (voxels per finished episode, Unity voxel set): rewarded 207,
+200, 254 (mean 220); zero-reward 53, 98, 111 (mean 88); random agent on the same envs 90, 80, 113
+(mean 95). With the rewards zeroed, PPO's normalized advantages are noise and a control policy
+drifts at random, so a single zero-reward seed can scan as much as a rewarded one by chance: the
+claims are about the three seeds together. With the Unity profile (the default) the same 32
+updates give rewarded 89, 108, 144, no more than the random agent (why, at this budget, was not
+measured), so this test pins the thesis profile; at the thesis' 30M steps on island-large the
+Unity profile is the one with which explorer-entropy-8 scans more (docs/rewards.md). About 3
+minutes of CPU time on 2 cores (compiling about 1 minute of it).
 """
 
 from __future__ import annotations
@@ -35,8 +39,7 @@ AGENT = "voxel++100"
 SCENE = "island-small"
 # Respawn off: this tests PPO, and 200-decision episodes rarely complete an object; the 12 reserve
 # slots island-small has for respawn would double the per-object ray and projection work.
-# The thesis text's reward profile: the margins below and the numbers above were measured with it
-# (with the Unity profile the linger penalty dominates these short, random-looking runs).
+# The thesis text's reward profile: the margins below and the numbers above were measured with it.
 ENV_OVERRIDES = dict(num_layouts=8, max_steps=200, respawn=False, reward_profile="thesis")
 NUM_ENVS = 32
 ROLLOUT = 32
