@@ -3,6 +3,7 @@
     python -m octovox_jax.experiments run explorer-entropy-8 random --max-minutes 9
     python -m octovox_jax.experiments run 4.1 4.2 --num-seeds 5   # the rows of thesis tables
     python -m octovox_jax.experiments status
+    python -m octovox_jax.experiments run 4.1 --reward-profile unity --results DIR  # other profile
     python -m octovox_jax.experiments report          # experiments/REPORT.md from the results
 
 ``run`` trains and evaluates the named rows or the rows of the named thesis tables (``list``
@@ -32,6 +33,33 @@ def _stale(row: rows_lib.Row, results_dir: Path) -> str:
     if not diff:
         return ""
     return f"; trained with another setup ({'; '.join(diff)}): run --force retrains it"
+
+
+def _profile_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--reward-profile",
+        choices=("thesis", "unity"),
+        default=None,
+        help=f"train every row with this reward profile instead of the matrix's "
+        f"({rows_lib.MATRIX_REWARD_PROFILE}); its results need their own --results folder",
+    )
+
+
+def _profile_rows(args: argparse.Namespace) -> dict[str, rows_lib.Row] | None:
+    """The registered rows under ``--reward-profile`` (None with a one-line error when that
+    would mix profiles in the default results folder)."""
+    p = args.reward_profile
+    if p is None or p == rows_lib.MATRIX_REWARD_PROFILE:
+        return dict(rows_lib.ROWS)
+    if Path(args.results).resolve() == Path(runner.DEFAULT_RESULTS).resolve():
+        print(
+            f"error: --reward-profile {p} differs from the matrix's "
+            f"({rows_lib.MATRIX_REWARD_PROFILE}): give its results their own folder with "
+            "--results DIR",
+            file=sys.stderr,
+        )
+        return None
+    return {n: rows_lib.with_reward_profile(r, p) for n, r in rows_lib.ROWS.items()}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -78,6 +106,7 @@ def _parser() -> argparse.ArgumentParser:
         "(for rows longer than one call)",
     )
     r.add_argument("--episodes", type=int, default=None, help="override the rows' episodes")
+    _profile_arg(r)
     r.add_argument(
         "--total-steps",
         type=int,
@@ -154,6 +183,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--runs", type=Path, default=runner.DEFAULT_RUNS, help="where rows train (run --runs)"
     )
+    _profile_arg(s)
     rp = sub.add_parser("report", help="regenerate REPORT.md from the result files")
     rp.add_argument("--results", type=Path, default=runner.DEFAULT_RESULTS)
     rp.add_argument("--out", type=Path, default=DEFAULT_REPORT)
@@ -203,8 +233,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {out}")
         return 0
     if args.cmd == "status":
+        registered = _profile_rows(args)
+        if registered is None:
+            return 2
         total = 0.0
-        for r in rows_lib.ROWS.values():
+        for r in registered.values():
             if r.same_as:
                 print(f"{r.name:34s} shows {r.same_as}")
                 continue
@@ -267,6 +300,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.cmd == "evaluate":
         return _evaluate(args, selected)
+    registered = _profile_rows(args)
+    if registered is None:
+        return 2
+    selected = [registered[r.name] for r in selected]
     positive = (
         ("--seeds", args.seeds),
         ("--episodes", args.episodes),

@@ -370,17 +370,17 @@ def _rows() -> dict[str, Row]:
             thesis=_mixed(100, 0.01, None, 123.23),
         ),
     ]
-    return {r.name: _with_profile(r, MATRIX_REWARD_PROFILE) for r in rows}
+    return {r.name: with_reward_profile(r, MATRIX_REWARD_PROFILE) for r in rows}
 
 
-def _with_profile(row: Row, profile: str) -> Row:
-    """``row`` trained with the reward profile ``profile`` (``train.py --reward-profile``), or for a
-    baseline scored with it (an env override)."""
+def with_reward_profile(row: Row, profile: str) -> Row:
+    """``row`` trained with the reward profile ``profile`` (``train.py --reward-profile``, in place
+    of any the row names), or for a baseline scored with it (an env override)."""
     if row.baseline is not None:
-        return dataclasses.replace(
-            row, env_overrides=row.env_overrides + (("reward_profile", profile),)
-        )
-    return dataclasses.replace(row, train_args=("--reward-profile", profile) + row.train_args)
+        ov = tuple(kv for kv in row.env_overrides if kv[0] != "reward_profile")
+        return dataclasses.replace(row, env_overrides=ov + (("reward_profile", profile),))
+    args = _without_flag(row.train_args, "--reward-profile")
+    return dataclasses.replace(row, train_args=("--reward-profile", profile) + args)
 
 
 def _without_flag(args: tuple[str, ...], flag: str) -> tuple[str, ...]:

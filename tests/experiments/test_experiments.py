@@ -496,3 +496,32 @@ def test_a_result_from_another_setup_is_named_and_kept(tmp_path, monkeypatch, ca
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("octree-4 "))
     assert "trained with another setup" in line and "respawn" in line
     assert (tmp_path / "octree-4.json").read_bytes() == before
+
+
+def test_run_under_another_reward_profile_keeps_its_own_results(tmp_path, monkeypatch, capsys):
+    """``run --reward-profile`` scores (or trains) every row with that profile; into the default
+    results folder it is refused (one line), since the matrix's rows there share one profile."""
+    assert main(["run", "random", "--reward-profile", "unity"]) == 2
+    assert "give its results their own folder with --results DIR" in capsys.readouterr().err
+    res = tmp_path / "results"
+    row = rows.ROWS["random"]
+    small = dataclasses.replace(
+        row,
+        scene="island-small",
+        episodes=2,
+        eval_steps=(20,),
+        env_overrides=(("num_layouts", 4),) + row.env_overrides,
+    )
+    monkeypatch.setitem(rows.ROWS, "random", small)
+    argv = ["run", "random", "--results", str(res)]
+    assert main([*argv, "--runs", str(tmp_path / "runs"), "--reward-profile", "unity"]) == 0
+    r = json.loads((res / "random.json").read_text())
+    assert r["env_overrides"] == {"num_layouts": 4, "reward_profile": "unity"}
+    capsys.readouterr()
+    # Its own profile: done; the matrix's rows (the thesis profile): done with another setup.
+    main(["status", "--results", str(res), "--reward-profile", "unity"])
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("random "))
+    assert "done" in line and "another setup" not in line
+    main(["status", "--results", str(res)])
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("random "))
+    assert "trained with another setup" in line and "'unity'" in line
