@@ -20,6 +20,7 @@ import sys
 import time
 from pathlib import Path
 
+from octovox_jax.app.args import REWARD_PROFILES
 from octovox_jax.experiments import rows as rows_lib
 from octovox_jax.experiments import runner
 
@@ -38,7 +39,7 @@ def _stale(row: rows_lib.Row, results_dir: Path) -> str:
 def _profile_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--reward-profile",
-        choices=("thesis", "unity"),
+        choices=REWARD_PROFILES,
         default=None,
         help=f"train every row with this reward profile instead of the matrix's "
         f"({rows_lib.MATRIX_REWARD_PROFILE}); its results need their own --results folder",

@@ -407,20 +407,20 @@ def add_ablation(
     env_overrides: tuple[tuple[str, Any], ...] = (),
     seeds: int = 1,
     num_envs: int | None = None,
+    reward_profile: str | None = None,
 ) -> Row:
-    """Register a row (one seed unless ``seeds``) that changes one mechanism of ``base``, or its
-    env count, and returns it."""
+    """Register a row (one seed unless ``seeds``) that changes one mechanism of ``base`` (its
+    ``reward_profile`` replacing the base's), or its env count, and returns it."""
     b = ROWS[base]
-    base_args = b.train_args
-    if "--reward-profile" in train_args:  # the ablation's profile replaces the base's
-        base_args = _without_flag(base_args, "--reward-profile")
+    if reward_profile is not None:
+        b = with_reward_profile(b, reward_profile)
     row = dataclasses.replace(
         b,
         name=name,
         seeds=seeds,
         num_envs=b.num_envs if num_envs is None else num_envs,
         eval_steps=(1000,),
-        train_args=base_args + train_args,
+        train_args=b.train_args + train_args,
         env_overrides=b.env_overrides + env_overrides,
         ablation_of=base,
         note=note,
@@ -456,7 +456,7 @@ add_ablation(
     "explorer-entropy-8",
     "ee8-unity-profile",
     "the Unity code's reward constants, paid per physics step as Unity did, 3 seeds",
-    train_args=("--reward-profile", "unity"),
+    reward_profile="unity",
     seeds=3,
 )
 add_ablation(
