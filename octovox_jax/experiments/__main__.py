@@ -63,6 +63,17 @@ def _profile_rows(args: argparse.Namespace) -> dict[str, rows_lib.Row] | None:
     return {n: rows_lib.with_reward_profile(r, p) for n, r in rows_lib.ROWS.items()}
 
 
+def _equal_elsewhere(row: rows_lib.Row, args: argparse.Namespace) -> Path | None:
+    """Under ``--reward-profile`` into another folder: the matrix's result of a row that trained
+    exactly ``row`` (e.g. ``ee8-unity-profile`` for ``explorer-entropy-8`` under ``unity``)."""
+    if (
+        args.reward_profile is None
+        or Path(args.results).resolve() == Path(runner.DEFAULT_RESULTS).resolve()
+    ):
+        return None
+    return runner.equal_result(row, rows_lib.ROWS, runner.DEFAULT_RESULTS)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m octovox_jax.experiments",
@@ -246,6 +257,13 @@ def main(argv: list[str] | None = None) -> int:
             sliced = math.isnan(runner.estimate_seconds(r, args.results)) and r.seeds > 1
             parts = [] if done else runner.slice_results(r, args.results)
             training = [] if done else runner.training_state(r, args.runs)
+            same = None if done or parts else _equal_elsewhere(r, args)
+            if same is not None:
+                print(
+                    f"{r.name:34s} missing; the matrix's {same.stem} trained this setup "
+                    "(run copies it)"
+                )
+                continue
             if parts:  # the seeds still missing, as one-seed slices
                 rest = r.seeds - sum(p["seeds"] for p in parts)
                 est = rest * runner.estimate_seconds(r.seed_slice(0, 1), args.results)
@@ -370,6 +388,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
     for full, row in plan:
+        if not runner.is_done(full, args.results) and not args.force:
+            same = _equal_elsewhere(full, args)
+            if same is not None:
+                runner.adopt_result(full, same, args.results, log=_log)
+                continue
         if runner.is_done(full, args.results) and not args.force:
             print(f"{full.name}: done (result file exists){_stale(full, args.results)}")
             continue

@@ -84,6 +84,48 @@ def setup_differs(row: Row, results_dir: Path) -> list[str]:
     return [f"{k}: {r.get(k)!r} -> {want[k]!r}" for k in _SLICE_SAME if r.get(k) != want[k]]
 
 
+def same_setup(a: Row, b: Row) -> bool:
+    """``a`` and ``b`` train the same thing (``_SLICE_SAME``, the seeds, the baseline), whatever
+    their names; their evaluations may differ (``missing_evaluations`` then names what to add)."""
+    keys = (*_SLICE_SAME, "seeds", "first_seed", "slice_of", "baseline")
+    return all(getattr(a, k) == getattr(b, k) for k in keys)
+
+
+def equal_result(
+    row: Row, registered: dict[str, Row], source_dir: Path = DEFAULT_RESULTS
+) -> Path | None:
+    """A complete result in ``source_dir`` of another registered row with ``row``'s setup
+    (``same_setup``; e.g. ``ee8-unity-profile`` is ``explorer-entropy-8`` under ``--reward-profile
+    unity``), or None."""
+    for other in registered.values():
+        if other.name != row.name and not other.same_as and same_setup(other, row):
+            if is_done(other, source_dir) and not setup_differs(other, source_dir):
+                return result_path(other, source_dir)
+    return None
+
+
+def adopt_result(row: Row, source: Path, results_dir: Path, log=print) -> Path:
+    """Copy the result ``source`` (of a row with ``row``'s setup) as ``row``'s result, renamed,
+    with ``"adopted_from"`` naming the file: the same training is not run twice."""
+    record = json.loads(Path(source).read_text())
+    try:
+        origin = str(Path(source).resolve().relative_to(REPO))
+    except ValueError:
+        origin = str(source)
+    record.update(
+        row=row.name,
+        table=row.table,
+        ablation_of=row.ablation_of,
+        note=row.note,
+        thesis=row.thesis_numbers,
+        adopted_from=origin,
+    )
+    out = result_path(row, results_dir)
+    write_json(out, record)
+    log(f"{row.name}: same setup as {origin}: copied it to {out}")
+    return out
+
+
 def is_done(row: Row, results_dir: Path) -> bool:
     """The row has a complete (not partial) result file."""
     p = result_path(row, results_dir)

@@ -525,3 +525,35 @@ def test_run_under_another_reward_profile_keeps_its_own_results(tmp_path, monkey
     main(["status", "--results", str(res)])
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("random "))
     assert "trained with another setup" in line and "'unity'" in line
+
+
+def test_run_under_another_profile_copies_a_result_of_the_same_setup(tmp_path, capsys):
+    """Under ``--reward-profile unity``, ``explorer-entropy-8`` trains exactly what the matrix's
+    committed ``ee8-unity-profile`` trained: ``status`` says so and ``run`` copies that result,
+    renamed, instead of training it again; a row with no such twin is not copied."""
+    res = tmp_path / "results"
+    unity_ee8 = rows.with_reward_profile(rows.ROWS["explorer-entropy-8"], "unity")
+    assert runner.same_setup(unity_ee8, rows.ROWS["ee8-unity-profile"])
+    assert not runner.same_setup(rows.ROWS["explorer-entropy-8"], rows.ROWS["ee8-unity-profile"])
+    argv = ["--results", str(res), "--runs", str(tmp_path / "runs"), "--reward-profile", "unity"]
+    assert main(["status", *argv]) == 0
+    line = next(
+        x for x in capsys.readouterr().out.splitlines() if x.startswith("explorer-entropy-8 ")
+    )
+    assert "ee8-unity-profile trained this setup" in line
+    assert main(["run", "explorer-entropy-8", *argv]) == 0
+    got = json.loads((res / "explorer-entropy-8.json").read_text())
+    src = json.loads((runner.DEFAULT_RESULTS / "ee8-unity-profile.json").read_text())
+    assert got["row"] == "explorer-entropy-8" and got["ablation_of"] is None
+    assert got["adopted_from"] == "experiments/results/ee8-unity-profile.json"
+    assert got["train_args"] == src["train_args"] == ["--reward-profile", "unity"]
+    assert got["summary"] == src["summary"] and got["eval"] == src["eval"]
+    assert got["thesis"] == rows.ROWS["explorer-entropy-8"].thesis_numbers
+    assert not runner.setup_differs(unity_ee8, res)
+    capsys.readouterr()
+    assert main(["status", *argv]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert next(x for x in out if x.startswith("explorer-entropy-8 ")).split()[1] == "done;"
+    assert "trained this setup" not in next(x for x in out if x.startswith("octree-4 "))
+    # The matrix's own profile into its own folder adopts nothing (rows there are its own).
+    assert runner.equal_result(rows.ROWS["octree-4"], rows.ROWS) is None
