@@ -198,7 +198,13 @@ def _parser() -> argparse.ArgumentParser:
     _profile_arg(s)
     rp = sub.add_parser("report", help="regenerate REPORT.md from the result files")
     rp.add_argument("--results", type=Path, default=runner.DEFAULT_RESULTS)
-    rp.add_argument("--out", type=Path, default=DEFAULT_REPORT)
+    rp.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="the report to write (default: experiments/REPORT.md for the matrix's results, "
+        "else REPORT.md in the --results folder), its plots in plots/ beside it",
+    )
     sub.add_parser("list", help="the registered rows")
     return p
 
@@ -241,7 +247,11 @@ def main(argv: list[str] | None = None) -> int:
             )
         return 0
     if args.cmd == "report":
-        out = runner_report(args.results, args.out)
+        out = args.out
+        if out is None:
+            default = Path(args.results).resolve() == Path(runner.DEFAULT_RESULTS).resolve()
+            out = DEFAULT_REPORT if default else Path(args.results) / "REPORT.md"
+        out = runner_report(args.results, out)
         print(f"wrote {out}")
         return 0
     if args.cmd == "status":

@@ -557,3 +557,8 @@ def test_run_under_another_profile_copies_a_result_of_the_same_setup(tmp_path, c
     assert "trained this setup" not in next(x for x in out if x.startswith("octree-4 "))
     # The matrix's own profile into its own folder adopts nothing (rows there are its own).
     assert runner.equal_result(rows.ROWS["octree-4"], rows.ROWS) is None
+    # Its report goes into the folder, and says which folder it was generated from.
+    assert main(["report", "--results", str(res)]) == 0
+    text = (res / "REPORT.md").read_text()
+    assert f"report --results {res}` from `{res}/*.json` alone" in text
+    assert "`unity` (1 row: `explorer-entropy-8`)" in text
