@@ -58,12 +58,17 @@ def test_unknown_row_is_one_line(capsys):
     assert len(err) == 1 and "unknown experiment row" in err[0]
 
 
-def test_committed_report_is_regenerated_exactly():
-    results = REPO / "experiments" / "results"
-    committed = REPO / "experiments" / "REPORT.md"
+@pytest.mark.parametrize(
+    "folder, committed",
+    [("results", "REPORT.md"), ("results-unity", "results-unity/REPORT.md")],
+)
+def test_committed_report_is_regenerated_exactly(folder, committed):
+    """The matrix's report, and the Unity-profile matrix's beside it, are what ``report`` makes
+    of the committed result files."""
+    results = REPO / "experiments" / folder
     files = sorted(results.glob("*.json"))
-    assert files, "experiments/results holds no result file"
-    assert committed.read_text() == report.render(results)
+    assert files, f"experiments/{folder} holds no result file"
+    assert (REPO / "experiments" / committed).read_text() == report.render(results)
 
 
 def test_random_row_end_to_end(tmp_path, capsys):
