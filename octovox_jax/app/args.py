@@ -26,7 +26,8 @@ EXIT_USAGE = 2
 # "thesis" is ML-Agents' settings of the thesis (the defaults of the fields below). "throughput"
 # is the fastest setup measured on one H100 (benchmarks/README.md: 1.87x the thesis' settings for
 # explorer-entropy-8); its minibatch of 4096 takes a quarter of the thesis' gradient steps per env
-# step, so it is another training, not the thesis' one.
+# step, so it is another training, not the thesis' one, and it learns worse (3 seeds: 1.14 objects
+# an episode against 3.85, docs/ml-agents.md).
 PRESETS: dict[str, dict[str, object]] = {
     "thesis": {},
     "throughput": {

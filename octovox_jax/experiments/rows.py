@@ -383,6 +383,15 @@ def with_reward_profile(row: Row, profile: str) -> Row:
     return dataclasses.replace(row, train_args=("--reward-profile", profile) + args)
 
 
+def reward_profile_of(row: Row) -> str | None:
+    """The reward profile ``row`` names (its ``--reward-profile``, or a baseline's env override),
+    or None where it leaves train.py's default."""
+    args = row.train_args
+    if "--reward-profile" in args[:-1]:
+        return args[args.index("--reward-profile") + 1]
+    return dict(row.env_overrides).get("reward_profile")
+
+
 def _without_flag(args: tuple[str, ...], flag: str) -> tuple[str, ...]:
     """``args`` without ``flag`` and its value."""
     out, skip = [], False

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from octovox_jax.experiments import stats
+from octovox_jax.experiments import rows, stats
 from octovox_jax.experiments.rows import Row
 
 REPO = Path(__file__).resolve().parents[2]
@@ -360,10 +360,17 @@ def train_row(row: Row, run_dir: Path, deadline: float | None, log=print) -> str
 
 
 def _slice_arg(row: Row) -> str:
-    """`` --seed-slice A:B`` for a seed slice of a row, else nothing (for the recorded commands)."""
-    if row.slice_of is None:
-        return ""
-    return f" --seed-slice {row.first_seed}:{row.first_seed + row.seeds}"
+    """`` --seed-slice A:B`` for a seed slice of a row, and `` --reward-profile P`` for a row run
+    under another profile than its registered one (``run --reward-profile``), else nothing (for
+    the recorded commands)."""
+    out = ""
+    if row.slice_of is not None:
+        out = f" --seed-slice {row.first_seed}:{row.first_seed + row.seeds}"
+    registered = rows.ROWS.get(row.name)
+    p = rows.reward_profile_of(row)
+    if registered is not None and p is not None and p != rows.reward_profile_of(registered):
+        out += f" --reward-profile {p}"
+    return out
 
 
 def _evaluate_length(row: Row, dirs: list[Path] | None, steps: int, label: str, log) -> dict:

@@ -558,7 +558,7 @@ def test_run_under_another_profile_copies_a_result_of_the_same_setup(tmp_path, c
     capsys.readouterr()
     assert main(["status", *argv]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert next(x for x in out if x.startswith("explorer-entropy-8 ")).split()[1] == "done;"
+    assert next(x for x in out if x.startswith("explorer-entropy-8 ")).split()[1].startswith("done")
     assert "trained this setup" not in next(x for x in out if x.startswith("octree-4 "))
     # The matrix's own profile into its own folder adopts nothing (rows there are its own).
     assert runner.equal_result(rows.ROWS["octree-4"], rows.ROWS) is None
@@ -567,3 +567,15 @@ def test_run_under_another_profile_copies_a_result_of_the_same_setup(tmp_path, c
     text = (res / "REPORT.md").read_text()
     assert f"report --results {res}` from `{res}/*.json` alone" in text
     assert "`unity` (1 row: `explorer-entropy-8`)" in text
+
+
+def test_recorded_runner_command_names_another_reward_profile():
+    """A result's recorded ``run`` command carries ``--reward-profile`` where the row ran under
+    another profile than its registered one (``run --reward-profile``), so it repeats the run."""
+    row = rows.ROWS["octree-4"]
+    assert runner._slice_arg(row.seed_slice(0, 1)) == " --seed-slice 0:1"
+    unity = rows.with_reward_profile(row, "unity")
+    assert rows.reward_profile_of(row) == "thesis" and rows.reward_profile_of(unity) == "unity"
+    assert runner._slice_arg(unity.seed_slice(1, 2)) == " --seed-slice 1:2 --reward-profile unity"
+    assert runner._slice_arg(unity) == " --reward-profile unity"
+    assert runner._slice_arg(rows.ROWS["ee8-unity-profile"]) == ""  # its own profile
