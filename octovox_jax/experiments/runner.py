@@ -84,6 +84,15 @@ def setup_differs(row: Row, results_dir: Path) -> list[str]:
     return [f"{k}: {r.get(k)!r} -> {want[k]!r}" for k in _SLICE_SAME if r.get(k) != want[k]]
 
 
+def repo_relative(path: str | Path) -> str:
+    """``path`` relative to the repository where it is inside it (as results name files), else
+    as given."""
+    try:
+        return Path(path).resolve().relative_to(REPO).as_posix()
+    except ValueError:
+        return str(path)
+
+
 def same_setup(a: Row, b: Row) -> bool:
     """``a`` and ``b`` train the same thing (``_SLICE_SAME``, the seeds, the baseline), whatever
     their names; their evaluations may differ (``missing_evaluations`` then names what to add)."""
@@ -108,10 +117,7 @@ def adopt_result(row: Row, source: Path, results_dir: Path, log=print) -> Path:
     """Copy the result ``source`` (of a row with ``row``'s setup) as ``row``'s result, renamed,
     with ``"adopted_from"`` naming the file: the same training is not run twice."""
     record = json.loads(Path(source).read_text())
-    try:
-        origin = str(Path(source).resolve().relative_to(REPO))
-    except ValueError:
-        origin = str(source)
+    origin = repo_relative(source)
     record.update(
         row=row.name,
         table=row.table,
