@@ -104,8 +104,8 @@ class TrainArgs:
     )
     env_override: list[str] | None = _arg(
         None,
-        "env config override KEY=VALUE (JSON value, else a string), repeatable, e.g. "
-        "num_layouts=64 or max_steps=500",
+        "env config override KEY=VALUE (true/false, a JSON or Python literal, else a string), "
+        "repeatable, e.g. num_layouts=64 or respawn=false",
         action="append",
     )
     preset: str = _arg(
@@ -383,7 +383,7 @@ def parse_eval_args(argv: Sequence[str] | None = None) -> EvalArgs:
 
 
 def env_overrides(args: TrainArgs) -> dict:
-    """``--env-override KEY=VALUE`` pairs (JSON values where they parse) plus the reward profile.
+    """``--env-override KEY=VALUE`` pairs (``override_value``) plus the reward profile.
 
     Raises:
         UsageError: a malformed pair, or a ``reward_profile`` override that contradicts
@@ -394,10 +394,7 @@ def env_overrides(args: TrainArgs) -> dict:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise UsageError(f"--env-override expects KEY=VALUE, got {item!r}")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
+        out[key] = override_value(value)
     given = args.reward_profile
     if given is not None and out.get("reward_profile", given) != given:
         raise UsageError(
@@ -419,22 +416,34 @@ def validate_eval_args(args: EvalArgs) -> None:
 
 
 def eval_override(text: str) -> tuple[str, object]:
-    """An ``eval.py --env-override``: ``KEY=VALUE`` with VALUE a Python literal (a bare word stays
-    a string).
+    """An ``eval.py --env-override``: ``KEY=VALUE`` (``override_value``).
 
     Raises:
         UsageError: not ``KEY=VALUE``.
     """
-    import ast
-
     key, sep, value = text.partition("=")
     if not sep or not key.strip():
         raise UsageError(f"--env-override {text!r}: expected KEY=VALUE")
+    return key.strip(), override_value(value)
+
+
+def override_value(text: str) -> object:
+    """The value of an ``--env-override KEY=VALUE`` (``train.py`` and ``eval.py`` alike): ``true``
+    and ``false`` in any case are the booleans, then a JSON or Python literal (``null``, ``None``,
+    ``0.9``, ``[1, 2]``), else the text itself as a string."""
+    import ast
+
+    value = text.strip()
+    if value.lower() in ("true", "false"):
+        return value.lower() == "true"
     try:
-        parsed = ast.literal_eval(value.strip())
+        return json.loads(value)
+    except json.JSONDecodeError:
+        pass
+    try:
+        return ast.literal_eval(value)
     except (ValueError, SyntaxError):
-        parsed = value.strip()
-    return key.strip(), parsed
+        return value
 
 
 def validate_args(args: TrainArgs, num_devices: int) -> None:

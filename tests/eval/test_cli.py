@@ -38,6 +38,22 @@ def test_override_parsing(cli):
     assert cli.parse_override("object_scanned_threshold=0.5") == ("object_scanned_threshold", 0.5)
     assert cli.parse_override("reward_profile=unity") == ("reward_profile", "unity")
     assert cli.parse_override("compute_fan=False") == ("compute_fan", False)
+    assert cli.parse_override("respawn=false") == ("respawn", False)
+    assert cli.parse_override("respawn= TRUE") == ("respawn", True)
+    assert cli.parse_override("respawn=3") == ("respawn", 3)
+    assert cli.parse_override("respawn=null") == ("respawn", None)
+    assert cli.parse_override("respawn=None") == ("respawn", None)
+
+
+def test_train_and_eval_parse_overrides_alike():
+    """``train.py`` and ``eval.py`` read an ``--env-override`` value the same way."""
+    from octovox_jax.app import args
+
+    items = ["respawn=false", "compute_fan=False", "object_scanned_threshold=0.9", "x=[1, 2]"]
+    got = args.env_overrides(args.TrainArgs(env_override=items))
+    assert got["respawn"] is False and got["compute_fan"] is False
+    assert got["object_scanned_threshold"] == 0.9 and got["x"] == [1, 2]
+    assert all(got[k] == args.eval_override(i)[1] for i in items for k in [i.split("=")[0]])
 
 
 def test_progress_line():

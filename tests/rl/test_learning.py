@@ -15,9 +15,9 @@ on the 2-core EPYC on 2026-12-25 (voxels per finished episode, Unity voxel set):
 (mean 95). With the rewards zeroed, PPO's normalized advantages are noise and a control policy
 drifts at random, so a single zero-reward seed can scan as much as a rewarded one by chance: the
 claims are about the three seeds together. With the Unity profile (the default) the same 32
-updates give rewarded 89, 108, 144, no more than the random agent (there its linger penalty's spread over
-episodes is 3.5 times the voxel reward's, experiments/reward-scale/), so this test pins the
-thesis profile; at the thesis' 30M steps on island-large the
+updates give rewarded 89, 108, 144, no more than the random agent (there its linger penalty's
+spread over episodes is 3.5 times the voxel reward's, experiments/reward-scale/), so this test
+pins the thesis profile; at the thesis' 30M steps on island-large the
 Unity profile is the one with which explorer-entropy-8 scans more (docs/rewards.md). About 3
 minutes of CPU time on 2 cores (compiling about 1 minute of it).
 """
