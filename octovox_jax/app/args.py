@@ -10,6 +10,7 @@ imports no jax, so ``eval.py --help`` and its argument errors are instant. A bad
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
 import json
 import math
@@ -431,8 +432,6 @@ def override_value(text: str) -> object:
     """The value of an ``--env-override KEY=VALUE`` (``train.py`` and ``eval.py`` alike): ``true``
     and ``false`` in any case are the booleans, then a JSON or Python literal (``null``, ``None``,
     ``0.9``, ``[1, 2]``), else the text itself as a string."""
-    import ast
-
     value = text.strip()
     if value.lower() in ("true", "false"):
         return value.lower() == "true"

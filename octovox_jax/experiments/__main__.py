@@ -52,7 +52,7 @@ def _profile_rows(args: argparse.Namespace) -> dict[str, rows_lib.Row] | None:
     p = args.reward_profile
     if p is None or p == rows_lib.MATRIX_REWARD_PROFILE:
         return dict(rows_lib.ROWS)
-    if Path(args.results).resolve() == Path(runner.DEFAULT_RESULTS).resolve():
+    if runner.is_default_results(args.results):
         print(
             f"error: --reward-profile {p} differs from the matrix's "
             f"({rows_lib.MATRIX_REWARD_PROFILE}): give its results their own folder with "
@@ -66,10 +66,7 @@ def _profile_rows(args: argparse.Namespace) -> dict[str, rows_lib.Row] | None:
 def _equal_elsewhere(row: rows_lib.Row, args: argparse.Namespace) -> Path | None:
     """Under ``--reward-profile`` into another folder: the matrix's result of a row that trained
     exactly ``row`` (e.g. ``ee8-unity-profile`` for ``explorer-entropy-8`` under ``unity``)."""
-    if (
-        args.reward_profile is None
-        or Path(args.results).resolve() == Path(runner.DEFAULT_RESULTS).resolve()
-    ):
+    if args.reward_profile is None or runner.is_default_results(args.results):
         return None
     return runner.equal_result(row, rows_lib.ROWS, runner.DEFAULT_RESULTS)
 
@@ -249,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "report":
         out = args.out
         if out is None:
-            default = Path(args.results).resolve() == Path(runner.DEFAULT_RESULTS).resolve()
+            default = runner.is_default_results(args.results)
             out = DEFAULT_REPORT if default else Path(args.results) / "REPORT.md"
         out = runner_report(args.results, out)
         print(f"wrote {out}")

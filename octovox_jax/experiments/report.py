@@ -14,10 +14,10 @@ from typing import Any
 
 from octovox_jax.experiments import stats
 from octovox_jax.experiments.claims import claims_section
-from octovox_jax.experiments.rows import ROWS, tables
+from octovox_jax.experiments.rows import ROWS, profile_named, tables
 from octovox_jax.experiments.runner import (
     LOGGED_UPDATES,
-    REPO,
+    is_default_results,
     missing_evaluations,
     repo_relative,
 )
@@ -304,10 +304,8 @@ def table_groups() -> list[tuple[str, ...]]:
 
 def _profile(record: dict) -> str:
     """The reward profile a result trained (or, for a baseline, was scored) with."""
-    args = record.get("train_args") or []
-    if "--reward-profile" in args:
-        return args[args.index("--reward-profile") + 1]
-    return (record.get("env_overrides") or {}).get("reward_profile", "not recorded")
+    named = profile_named(record.get("train_args") or (), record.get("env_overrides") or {})
+    return named or "not recorded"
 
 
 def profiles_line(results: dict[str, dict]) -> str:
@@ -333,10 +331,7 @@ def profiles_line(results: dict[str, dict]) -> str:
 
 def _results_flag(results_dir: str | Path) -> str:
     """`` --results DIR`` for a folder other than the matrix's, else ``""``."""
-    default = (REPO / "experiments" / "results").resolve()
-    return (
-        "" if Path(results_dir).resolve() == default else f" --results {repo_relative(results_dir)}"
-    )
+    return "" if is_default_results(results_dir) else f" --results {repo_relative(results_dir)}"
 
 
 def render(results_dir: str | Path, plots: bool = True) -> str:

@@ -386,10 +386,16 @@ def with_reward_profile(row: Row, profile: str) -> Row:
 def reward_profile_of(row: Row) -> str | None:
     """The reward profile ``row`` names (its ``--reward-profile``, or a baseline's env override),
     or None where it leaves train.py's default."""
-    args = row.train_args
+    return profile_named(row.train_args, dict(row.env_overrides))
+
+
+def profile_named(train_args, env_overrides: dict) -> str | None:
+    """The reward profile a row's (or a result file's) train.py arguments or env overrides name,
+    or None."""
+    args = list(train_args)
     if "--reward-profile" in args[:-1]:
         return args[args.index("--reward-profile") + 1]
-    return dict(row.env_overrides).get("reward_profile")
+    return env_overrides.get("reward_profile")
 
 
 def _without_flag(args: tuple[str, ...], flag: str) -> tuple[str, ...]:

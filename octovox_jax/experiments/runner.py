@@ -84,6 +84,11 @@ def setup_differs(row: Row, results_dir: Path) -> list[str]:
     return [f"{k}: {r.get(k)!r} -> {want[k]!r}" for k in _SLICE_SAME if r.get(k) != want[k]]
 
 
+def is_default_results(results_dir: str | Path) -> bool:
+    """``results_dir`` is the matrix's own folder, ``experiments/results``."""
+    return Path(results_dir).resolve() == DEFAULT_RESULTS.resolve()
+
+
 def repo_relative(path: str | Path) -> str:
     """``path`` relative to the repository where it is inside it (as results name files), else
     as given."""
